@@ -1,0 +1,1 @@
+"""Benchmarks, run as ``hilgw bench NAME --json``. Never timed inside tests."""

@@ -1,0 +1,1 @@
+"""Pure flight, estimation, mission and kinematics math: no I/O, no clock, no bus."""

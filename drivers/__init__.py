@@ -1,0 +1,1 @@
+"""Device drivers: a codec (bytes <-> messages) apart from the transport, one lifecycle."""

@@ -1,0 +1,1 @@
+"""Composition layer: configuration, the loop process, the supervisor, REST, recorder, CLI."""

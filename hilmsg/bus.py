@@ -1,0 +1,349 @@
+"""The message bus: Zenoh with this project's safe defaults, and an in-memory twin for tests.
+
+Zenoh defaults are wrong for a lab cell (``specs/runtime.md``): a fresh
+``zenoh.Config()`` listens on every interface and scouts by multicast. Every
+session opened here is built by :func:`zenoh_config`, which always sets the mode,
+the listen and connect endpoints (loopback unless configured otherwise) and
+turns multicast scouting off.
+
+Topology of a cell on one host: the gateway (or the first process) listens on
+the cell's port, every other process listens on an ephemeral loopback port and
+connects to it; gossip then meshes the peers. A multi-host cell sets
+``mode = "client"`` or ``"peer"`` with ``connect`` pointing at Zenoh routers.
+
+Subscriptions never block Zenoh's receive thread: callbacks only decode and
+store (``Latest``) or hand over to a bounded queue owned by the caller.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Generic, Literal, Protocol, TypeVar
+
+from hilmsg.codec import Message
+from hilmsg.errors import ConfigError, DecodeError
+
+M = TypeVar("M", bound=Message)
+
+Mode = Literal["peer", "client", "router"]
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How a process joins the cell's Zenoh network."""
+
+    mode: Mode = "peer"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    connect: tuple[str, ...] = ()
+    # Lease of the transport: a hung peer is declared dead after this (runtime.md: ~0.46 s at 500).
+    lease_ms: int = 1000
+    # Optional user/password authentication (Zenoh usrpwd), for a multi-host cell.
+    user: str | None = None
+    password: str | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        for ep in (*self.listen, *self.connect):
+            if not isinstance(ep, str) or "/" not in ep:
+                raise ConfigError(f"Zenoh endpoint {ep!r} is not of the form 'tcp/host:port'")
+        if self.mode == "client" and not self.connect:
+            raise ConfigError("Zenoh client mode needs at least one connect endpoint")
+        if self.lease_ms < 100:
+            raise ConfigError(f"lease_ms = {self.lease_ms}: below 100 ms Zenoh links flap")
+
+
+def zenoh_config(cfg: BusConfig) -> Any:
+    """Build a ``zenoh.Config`` from :class:`BusConfig`, multicast scouting always off."""
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(cfg.mode))
+    if cfg.mode != "client":
+        conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
+    if cfg.user is not None and cfg.password is not None:
+        conf.insert_json5(
+            "transport/auth/usrpwd",
+            json.dumps({"user": cfg.user, "password": cfg.password}),
+        )
+    return conf
+
+
+class Publisher(Protocol[M]):  # type: ignore[misc]
+    def put(self, msg: M) -> None: ...
+
+
+class Latest(Generic[M]):
+    """The newest message received on one key, with its arrival time (gateway clock).
+
+    Written by the transport's thread, read by the owner's loop: a single
+    attribute assignment of an immutable tuple, so no lock is needed.
+    """
+
+    __slots__ = ("_value", "count", "decode_errors", "last_error")
+
+    def __init__(self) -> None:
+        self._value: tuple[M, int] | None = None
+        self.count = 0
+        self.decode_errors = 0
+        self.last_error = ""
+
+    def offer(self, msg: M, rx_ns: int) -> None:
+        self._value = (msg, rx_ns)
+        self.count += 1
+
+    def get(self) -> tuple[M, int] | None:
+        """``(message, rx_ns)`` or ``None`` before the first valid message."""
+        return self._value
+
+    @property
+    def message(self) -> M | None:
+        v = self._value
+        return None if v is None else v[0]
+
+    def age_s(self, now_ns: int) -> float:
+        v = self._value
+        return float("inf") if v is None else (now_ns - v[1]) * 1e-9
+
+
+class Bus(Protocol):
+    """What processes need of the bus. ``ZenohBus`` and ``InMemoryBus`` implement it."""
+
+    def publisher(self, key: str, cls: type[M]) -> Publisher[M]: ...
+    def latest(self, key: str, cls: type[M]) -> Latest[M]: ...
+    def subscribe(self, key: str, cls: type[M], callback: Callable[[M, int], None]) -> None: ...
+    def subscribe_raw(self, key: str, callback: Callable[[str, bytes, int], None]) -> None: ...
+    def declare_alive(self, key: str) -> None: ...
+    def watch_alive(self, key: str, callback: Callable[[str, bool], None]) -> None: ...
+    def close(self) -> None: ...
+
+
+def _decoding_callback(
+    cls: type[M], callback: Callable[[M, int], None], on_error: Callable[[str], None]
+) -> Callable[[bytes, int], None]:
+    def handle(payload: bytes, rx_ns: int) -> None:
+        try:
+            msg = cls.decode(payload)
+        except DecodeError as exc:
+            on_error(str(exc))
+            return
+        callback(msg, rx_ns)
+
+    return handle
+
+
+class _ZenohPublisher(Generic[M]):
+    def __init__(self, pub: Any) -> None:
+        self._pub = pub
+
+    def put(self, msg: M) -> None:
+        self._pub.put(msg.encode())
+
+
+class ZenohBus:
+    """A Zenoh session with the project's defaults. Close it in a ``finally``."""
+
+    def __init__(self, cfg: BusConfig) -> None:
+        import zenoh
+
+        self._zenoh = zenoh
+        self.config = cfg
+        self._session: Any = zenoh.open(zenoh_config(cfg))
+        self._owned: list[Any] = []
+        self._lock = threading.Lock()
+        self._closed = False
+        self.decode_errors = 0
+
+    @property
+    def session(self) -> Any:
+        return self._session
+
+    def _keep(self, obj: Any) -> Any:
+        with self._lock:
+            self._owned.append(obj)
+        return obj
+
+    def publisher(self, key: str, cls: type[M]) -> Publisher[M]:
+        enc = self._zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(cls.schema())
+        pub = self._session.declare_publisher(key, encoding=enc)
+        self._keep(pub)
+        return _ZenohPublisher(pub)
+
+    def _count_error(self, _reason: str) -> None:
+        self.decode_errors += 1
+
+    def subscribe(self, key: str, cls: type[M], callback: Callable[[M, int], None]) -> None:
+        handle = _decoding_callback(cls, callback, self._count_error)
+
+        def on_sample(sample: Any) -> None:
+            rx_ns = time.monotonic_ns()
+            try:
+                handle(sample.payload.to_bytes(), rx_ns)
+            except Exception:  # a callback must never kill Zenoh's thread
+                self.decode_errors += 1
+
+        self._keep(self._session.declare_subscriber(key, on_sample))
+
+    def subscribe_raw(self, key: str, callback: Callable[[str, bytes, int], None]) -> None:
+        def on_sample(sample: Any) -> None:
+            rx_ns = time.monotonic_ns()
+            try:
+                callback(str(sample.key_expr), sample.payload.to_bytes(), rx_ns)
+            except Exception:
+                self.decode_errors += 1
+
+        self._keep(self._session.declare_subscriber(key, on_sample))
+
+    def latest(self, key: str, cls: type[M]) -> Latest[M]:
+        holder: Latest[M] = Latest()
+
+        def on_error(reason: str) -> None:
+            holder.decode_errors += 1
+            holder.last_error = reason
+
+        handle = _decoding_callback(cls, holder.offer, on_error)
+
+        def on_sample(sample: Any) -> None:
+            rx_ns = time.monotonic_ns()
+            try:
+                handle(sample.payload.to_bytes(), rx_ns)
+            except Exception as exc:
+                holder.decode_errors += 1
+                holder.last_error = repr(exc)
+
+        self._keep(self._session.declare_subscriber(key, on_sample))
+        return holder
+
+    def declare_alive(self, key: str) -> None:
+        self._keep(self._session.liveliness().declare_token(key))
+
+    def watch_alive(self, key: str, callback: Callable[[str, bool], None]) -> None:
+        put = self._zenoh.SampleKind.PUT
+
+        def on_sample(sample: Any) -> None:
+            try:
+                callback(str(sample.key_expr), sample.kind == put)
+            except Exception:
+                self.decode_errors += 1
+
+        self._keep(self._session.liveliness().declare_subscriber(key, on_sample, history=True))
+
+    def close(self) -> None:
+        """Undeclare everything, then close the session. Idempotent, never raises."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            owned, self._owned = self._owned, []
+        for obj in reversed(owned):
+            with contextlib.suppress(Exception):
+                obj.undeclare()
+        with contextlib.suppress(Exception):
+            self._session.close()
+
+    def __enter__(self) -> ZenohBus:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+# --- in-memory twin ---------------------------------------------------------------------------
+
+
+class _MemPublisher(Generic[M]):
+    def __init__(self, bus: InMemoryBus, key: str) -> None:
+        self._bus = bus
+        self._key = key
+
+    def put(self, msg: M) -> None:
+        self._bus.deliver(self._key, msg.encode())
+
+
+def _key_matches(pattern: str, key: str) -> bool:
+    """Zenoh-style matching for the patterns this project uses (``*`` and trailing ``**``)."""
+    p_parts = pattern.split("/")
+    k_parts = key.split("/")
+    for i, p in enumerate(p_parts):
+        if p == "**":
+            return True
+        if i >= len(k_parts):
+            return False
+        if p != "*" and p != k_parts[i]:
+            return False
+    return len(p_parts) == len(k_parts)
+
+
+class InMemoryBus:
+    """Synchronous in-process bus with the :class:`Bus` interface (unit tests, offline runs).
+
+    Messages are still encoded and decoded, so a test exercises the codec too.
+    Several ``InMemoryBus`` objects created with the same ``hub`` see each other.
+    """
+
+    def __init__(self, hub: dict[str, Any] | None = None) -> None:
+        self._hub = hub if hub is not None else {"subs": [], "alive": {}, "watchers": []}
+        self._tokens: list[str] = []
+        self.decode_errors = 0
+
+    def deliver(self, key: str, payload: bytes) -> None:
+        rx_ns = time.monotonic_ns()
+        for pattern, handle in list(self._hub["subs"]):
+            if _key_matches(pattern, key):
+                handle(key, payload, rx_ns)
+
+    def publisher(self, key: str, cls: type[M]) -> Publisher[M]:
+        return _MemPublisher(self, key)
+
+    def subscribe(self, key: str, cls: type[M], callback: Callable[[M, int], None]) -> None:
+        def err(_r: str) -> None:
+            self.decode_errors += 1
+
+        handle = _decoding_callback(cls, callback, err)
+        self._hub["subs"].append((key, lambda _k, p, t: handle(p, t)))
+
+    def subscribe_raw(self, key: str, callback: Callable[[str, bytes, int], None]) -> None:
+        self._hub["subs"].append((key, callback))
+
+    def latest(self, key: str, cls: type[M]) -> Latest[M]:
+        holder: Latest[M] = Latest()
+
+        def on_error(reason: str) -> None:
+            holder.decode_errors += 1
+            holder.last_error = reason
+
+        handle = _decoding_callback(cls, holder.offer, on_error)
+        self._hub["subs"].append((key, lambda _k, p, t: handle(p, t)))
+        return holder
+
+    def declare_alive(self, key: str) -> None:
+        self._tokens.append(key)
+        self._hub["alive"][key] = self._hub["alive"].get(key, 0) + 1
+        for pattern, cb in list(self._hub["watchers"]):
+            if _key_matches(pattern, key):
+                cb(key, True)
+
+    def watch_alive(self, key: str, callback: Callable[[str, bool], None]) -> None:
+        self._hub["watchers"].append((key, callback))
+        for k in list(self._hub["alive"]):
+            if _key_matches(key, k):
+                callback(k, True)
+
+    def close(self) -> None:
+        """Withdraw this bus's liveliness tokens (watchers see them go)."""
+        for key in self._tokens:
+            n = self._hub["alive"].get(key, 0) - 1
+            if n <= 0:
+                self._hub["alive"].pop(key, None)
+                for pattern, cb in list(self._hub["watchers"]):
+                    if _key_matches(pattern, key):
+                        cb(key, False)
+            else:
+                self._hub["alive"][key] = n
+        self._tokens.clear()

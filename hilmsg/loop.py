@@ -1,0 +1,29 @@
+"""The loop's per-cycle state, published for the gateway, recorder and dashboard."""
+
+from dataclasses import dataclass
+
+from hilmsg.codec import Message
+from hilmsg.frames import Vec3, Vec4
+from hilmsg.mission import Phase
+
+
+@dataclass(frozen=True, slots=True)
+class LoopState(Message):
+    TYPE_ID = 0x0402
+    stamp_ns: int
+    seq: int
+    t_s: float
+    phase: Phase
+    armed: bool
+    p_WB_m: Vec3  # simulated vehicle (truth of the vehicle model)
+    v_WB_mps: Vec3
+    rpy_WB_rad: Vec3
+    p_WB_est_m: Vec3  # estimate the controller used
+    p_ref_m: Vec3  # reference position
+    p_WD_m: Vec3  # deck (truth from the platform side, or scenario)
+    p_WD_est_m: Vec3
+    rotor_rad_s: Vec4
+    u: Vec4  # U1 [N], U2..U4 [N·m]
+    compute_us: float
+    lateness_us: float
+    overruns: int

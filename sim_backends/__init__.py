@@ -1,0 +1,1 @@
+"""Emulated devices on the real wire protocols, and in-process fakes for unit tests."""
