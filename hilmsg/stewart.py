@@ -1,7 +1,9 @@
 """Stewart platform messages between the loop and the Stewart driver (SI units)."""
 
+from __future__ import annotations
+
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import IntEnum, IntFlag
 
 from hilmsg.codec import Message
 from hilmsg.frames import Joints6, Vec3
@@ -27,6 +29,43 @@ class StewartState(IntEnum):
     FAULT = 6
 
 
+class StewartFault(IntFlag):
+    """Bits of the controller's fault word (``StewartFeedback.faults``, the wire's uint16).
+
+    Byte-exact definitions, and which bits latch, are in ``docs/stewart-protocol.md``.
+    """
+
+    NONE = 0
+    WATCHDOG = 0x0001  # the command stream stopped; the legs were stopped (latched)
+    ACTUATOR = 0x0002  # an actuator reported a fault: which one is in LEG_1..LEG_6
+    END_STOP = 0x0004  # a leg is at an end stop
+    LIMIT = 0x0008  # a command beyond the controller's own limits was clamped or refused
+    BAD_PACKET = 0x0010  # an invalid datagram arrived since the previous feedback
+    SEQUENCE = 0x0020  # a stale or duplicate command was discarded since the previous feedback
+    LEG_1 = 0x0100
+    LEG_2 = 0x0200
+    LEG_3 = 0x0400
+    LEG_4 = 0x0800
+    LEG_5 = 0x1000
+    LEG_6 = 0x2000
+
+    @staticmethod
+    def leg(index: int) -> StewartFault:
+        """The actuator bit of leg ``index`` (0..5)."""
+        if not 0 <= index < 6:
+            raise ValueError(f"leg index {index} is not in 0..5")
+        return StewartFault(0x0100 << index)
+
+    @staticmethod
+    def describe(bits: int) -> str:
+        """Readable list of the set bits, e.g. ``"WATCHDOG|LEG_3"``; ``"none"`` when clear."""
+        names = [f.name for f in StewartFault if f.value and bits & f.value and f.name]
+        unknown = bits & ~sum(f.value for f in StewartFault)
+        if unknown:
+            names.append(f"0x{unknown:04x}")
+        return "|".join(n for n in names if n) or "none"
+
+
 @dataclass(frozen=True, slots=True)
 class StewartLegTarget(Message):
     """Leg lengths (joint centre to joint centre, m) for one cycle, from the loop."""
@@ -48,7 +87,7 @@ class StewartFeedback(Message):
     seq: int
     lengths_m: Joints6
     state: StewartState
-    faults: int  # bit mask, see docs/stewart-protocol.md
+    faults: int  # StewartFault bits, see docs/stewart-protocol.md
     p_PD_m: Vec3  # deck position in the platform base frame
     rpy_PD_rad: Vec3  # roll, pitch, yaw (ZYX) of the deck in P
     fk_valid: bool
