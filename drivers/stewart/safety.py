@@ -357,6 +357,10 @@ class StreamAudit:
         # seq, engage, lengths, Δ per period (None: unknown after a gap)
         self._prev: _AuditState | None = None
 
+    def reset(self) -> None:
+        """Forget the stream (a new session: the sender restarted its sequence)."""
+        self._prev = None
+
     def check(self, seq: int, command: StewartCommand, lengths_m: Joints6) -> list[str]:
         """Reasons this sample breaks a limit (empty when it does not); changes nothing."""
         return self._evaluate(seq, command, lengths_m)[0]

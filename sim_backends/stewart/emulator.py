@@ -1,0 +1,425 @@
+"""The Stewart controller emulator: :class:`StewartControllerCore` behind a real UDP socket.
+
+One thread owns the socket: it waits in ``select`` until the next datagram or
+the next feedback slot (its own rate, ``feedback_rate_hz``), integrates the
+actuators up to each event, and replies to the address the last valid command
+came from (or ``reply_to``). Network faults are injected here, by
+configuration, per direction: loss, delay (+ jitter), corruption (one byte
+flipped, so the receiver's CRC must catch it). The actuator fault lives in the
+core (:meth:`set_actuator_fault`).
+
+Python API (the emulated cell reads the deck pose here as physical truth)::
+
+    emu = StewartEmulator(EmulatorConfig(port=0))
+    host, port = emu.start()          # configure + activate; OS-chosen port
+    emu.truth()                       # lengths, speeds, deck pose (FK), state
+    emu.set_link_faults(LinkFaults(command_loss=0.2))
+    emu.set_actuator_fault(2)         # leg 3 fails; None removes the cause
+    emu.stop()                        # deactivate + close
+
+Lifecycle (``hilmsg.lifecycle``): ``configure`` binds the socket (127.0.0.1 by
+default); ``activate`` starts the thread; ``deactivate`` stops it (the emulated
+platform keeps its state, as a powered controller would); ``close`` releases
+the socket. Before the first command nothing is sent.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import heapq
+import random
+import select
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from controller.stewart_kinematics import forward_kinematics, rpy_from_rotation
+from hilmsg.errors import ConfigError
+from hilmsg.frames import Joints6, Vec3
+from hilmsg.lifecycle import LifecycleState
+from hilmsg.stewart import StewartState
+from sim_backends.stewart.controller import ControllerParams, StewartControllerCore
+
+Address = tuple[str, int]
+
+
+@dataclass(frozen=True)
+class LinkFaults:
+    """Network faults, per direction (probabilities in [0, 1], times in s)."""
+
+    command_loss: float = 0.0  # commands dropped before the controller sees them
+    feedback_loss: float = 0.0
+    command_delay_s: float = 0.0
+    feedback_delay_s: float = 0.0
+    jitter_s: float = 0.0  # uniform extra delay in [0, jitter_s], both directions
+    command_corrupt: float = 0.0  # one byte flipped before decoding
+    feedback_corrupt: float = 0.0
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("command_loss", "feedback_loss", "command_corrupt", "feedback_corrupt"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ConfigError(f"LinkFaults.{name} = {v!r} is not a probability")
+        for name in ("command_delay_s", "feedback_delay_s", "jitter_s"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 10.0:
+                raise ConfigError(f"LinkFaults.{name} = {v!r} must be in [0, 10] s")
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    host: str = "127.0.0.1"
+    port: int = 0  # 0: chosen by the OS (read it from .address)
+    reply_to: Address | None = None  # default: where the last valid command came from
+    feedback_rate_hz: float = 250.0
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    faults: LinkFaults = field(default_factory=LinkFaults)
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.feedback_rate_hz <= 2000.0:
+            raise ConfigError(f"feedback_rate_hz {self.feedback_rate_hz} must be in 1..2000")
+        if not 0 <= self.port <= 65535:
+            raise ConfigError(f"port {self.port} is not a UDP port")
+
+
+@dataclass(frozen=True, slots=True)
+class PlatformTruth:
+    """The emulated platform as it physically is (no noise), at ``stamp_ns``."""
+
+    stamp_ns: int
+    state: StewartState
+    faults: int
+    lengths_m: Joints6
+    speeds_mps: Joints6
+    p_PD_m: Vec3
+    R_PD: tuple[Vec3, Vec3, Vec3]
+    rpy_PD_rad: Vec3
+    fk_valid: bool
+
+
+@dataclass(frozen=True, slots=True)
+class EmulatorStats:
+    rx_datagrams: int
+    rx_errors: int
+    rx_stale: int
+    rx_foreign: int
+    accepted: int
+    dropped_commands: int  # by injected loss
+    corrupted_commands: int
+    tx_feedback: int
+    dropped_feedback: int
+    corrupted_feedback: int
+    engages: int
+    watchdog_trips: int
+    limit_clamps: int
+    limit_violations: int  # audited stream samples beyond a limit
+    last_violation: str
+    arrival_rate_hz: float
+    arrival_jitter_us_p99: float
+    latency_us: tuple[float, ...]  # receipt − command timestamp, per accepted command
+
+
+class StewartEmulator:
+    """A Stewart platform controller on UDP (see the module docstring)."""
+
+    def __init__(
+        self, config: EmulatorConfig | None = None, clock: Callable[[], int] = time.monotonic_ns
+    ) -> None:
+        self.config = config or EmulatorConfig()
+        self._clock = clock
+        self._lock = threading.Lock()
+        self.core = StewartControllerCore(self.config.controller)
+        self._faults = self.config.faults
+        self._rng = random.Random(self._faults.seed)
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._state = LifecycleState.UNCONFIGURED
+        self._peer: Address | None = None
+        self._allowed: Address | None = None
+        self._delayed_rx: list[tuple[int, int, bytes, Address]] = []
+        self._delayed_tx: list[tuple[int, int, bytes]] = []
+        self._n = 0
+        self._fk_seed: tuple[np.ndarray, np.ndarray] | None = None
+        self.error: BaseException | None = None
+        self._c = {
+            "foreign": 0,
+            "drop_cmd": 0,
+            "corrupt_cmd": 0,
+            "drop_fb": 0,
+            "corrupt_fb": 0,
+        }
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def state(self) -> LifecycleState:
+        return self._state
+
+    @property
+    def address(self) -> Address:
+        if self._sock is None:
+            raise ConfigError("emulator not configured: no socket yet")
+        host, port = self._sock.getsockname()[:2]
+        return str(host), int(port)
+
+    def configure(self) -> None:
+        if self._state != LifecycleState.UNCONFIGURED:
+            return
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind((self.config.host, self.config.port))
+        except OSError as exc:
+            sock.close()
+            raise ConfigError(f"cannot bind {self.config.host}:{self.config.port}: {exc}") from exc
+        sock.setblocking(False)
+        self._sock = sock
+        self._state = LifecycleState.INACTIVE
+
+    def activate(self) -> None:
+        if self._state == LifecycleState.UNCONFIGURED:
+            self.configure()
+        if self._state == LifecycleState.ACTIVE:
+            return
+        if self._state != LifecycleState.INACTIVE:
+            raise ConfigError(f"cannot activate from {self._state.name}")
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="stewart-emulator", daemon=True)
+        self._state = LifecycleState.ACTIVE
+        self._thread.start()
+
+    def deactivate(self) -> None:
+        """Stop serving (idempotent, never raises)."""
+        self._stop.set()
+        t = self._thread
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout=2.0)
+        self._thread = None
+        if self._state == LifecycleState.ACTIVE:
+            self._state = LifecycleState.INACTIVE
+
+    def close(self) -> None:
+        self.deactivate()
+        if self._sock is not None:
+            with contextlib.suppress(OSError):
+                self._sock.close()
+            self._sock = None
+        self._state = LifecycleState.CLOSED
+
+    def start(self) -> Address:
+        self.activate()
+        return self.address
+
+    def stop(self) -> None:
+        self.close()
+
+    def __enter__(self) -> StewartEmulator:
+        self.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ API
+    def set_link_faults(self, faults: LinkFaults) -> None:
+        with self._lock:
+            self._faults = faults
+            self._rng = random.Random(faults.seed)
+
+    @property
+    def link_faults(self) -> LinkFaults:
+        return self._faults
+
+    def set_actuator_fault(self, leg: int | None) -> None:
+        with self._lock:
+            self.core.set_actuator_fault(leg)
+
+    def allow_only(self, peer: Address | None) -> None:
+        """Accept commands only from ``peer`` (None: from anyone)."""
+        with self._lock:
+            self._allowed = peer
+
+    def measured_lengths(self) -> Joints6:
+        with self._lock:
+            self.core.advance(self._clock())
+            return self.core.measured_lengths()
+
+    def platform_state(self) -> StewartState:
+        with self._lock:
+            return self.core.state
+
+    def truth(self) -> PlatformTruth:
+        """Lengths, speeds and the deck pose solved from them (warm-started FK)."""
+        with self._lock:
+            now = self._clock()
+            self.core.advance(now)
+            legs = self.core.legs
+            lengths = tuple(legs.lengths_m)
+            speeds = tuple(legs.speeds_mps)
+            state, faults = self.core.state, self.core.faults
+            seed = self._fk_seed
+        g = self.config.controller.geometry
+        fk = forward_kinematics(g, lengths, *(seed if seed else (None, None)))
+        if not fk.converged:
+            fk = forward_kinematics(g, lengths)
+        with self._lock:
+            self._fk_seed = (fk.p_PD, fk.R_PD) if fk.converged else None
+        p = tuple(float(x) for x in fk.p_PD)
+        R = tuple(tuple(float(x) for x in row) for row in fk.R_PD)
+        return PlatformTruth(
+            stamp_ns=now,
+            state=state,
+            faults=faults,
+            lengths_m=(lengths[0], lengths[1], lengths[2], lengths[3], lengths[4], lengths[5]),
+            speeds_mps=(speeds[0], speeds[1], speeds[2], speeds[3], speeds[4], speeds[5]),
+            p_PD_m=(p[0], p[1], p[2]),
+            R_PD=(
+                (R[0][0], R[0][1], R[0][2]),
+                (R[1][0], R[1][1], R[1][2]),
+                (R[2][0], R[2][1], R[2][2]),
+            ),
+            rpy_PD_rad=rpy_from_rotation(fk.R_PD),
+            fk_valid=fk.converged,
+        )
+
+    def stats(self) -> EmulatorStats:
+        with self._lock:
+            c = self.core.counters
+            return EmulatorStats(
+                rx_datagrams=c.rx_datagrams,
+                rx_errors=c.rx_errors,
+                rx_stale=c.rx_stale,
+                rx_foreign=self._c["foreign"],
+                accepted=c.accepted,
+                dropped_commands=self._c["drop_cmd"],
+                corrupted_commands=self._c["corrupt_cmd"],
+                tx_feedback=c.tx_feedback,
+                dropped_feedback=self._c["drop_fb"],
+                corrupted_feedback=self._c["corrupt_fb"],
+                engages=c.engages,
+                watchdog_trips=c.watchdog_trips,
+                limit_clamps=c.limit_clamps,
+                limit_violations=self.core.audit.violations,
+                last_violation=self.core.audit.last_violation,
+                arrival_rate_hz=self.core.arrivals.rate_hz,
+                arrival_jitter_us_p99=self.core.arrivals.jitter_us_p99,
+                latency_us=tuple(x / 1e3 for x in self.core.latency_ns),
+            )
+
+    def reconfigure_controller(self, **changes: object) -> None:
+        """Replace controller parameters in place (tests: e.g. ``watchdog_s``)."""
+        with self._lock:
+            self.core.p = replace(self.core.p, **changes)  # type: ignore[arg-type]
+
+    # ------------------------------------------------------------------ the thread
+    def _run(self) -> None:
+        try:
+            self._serve()
+        except BaseException as exc:  # reported through .error, never silently
+            self.error = exc
+            raise
+
+    def _serve(self) -> None:
+        sock = self._sock
+        assert sock is not None
+        period_ns = round(1e9 / self.config.feedback_rate_hz)
+        next_fb = self._clock() + period_ns
+        while not self._stop.is_set():
+            now = self._clock()
+            wake = next_fb
+            if self._delayed_rx:
+                wake = min(wake, self._delayed_rx[0][0])
+            if self._delayed_tx:
+                wake = min(wake, self._delayed_tx[0][0])
+            timeout = max(0.0, min((wake - now) * 1e-9, 0.05))
+            readable, _, _ = select.select([sock], [], [], timeout)
+            if readable:
+                self._drain(sock)
+            now = self._clock()
+            with self._lock:
+                while self._delayed_rx and self._delayed_rx[0][0] <= now:
+                    t, _n, data, src = heapq.heappop(self._delayed_rx)
+                    self._deliver(data, src, t)
+                if now >= next_fb:
+                    self._emit(now)
+                    next_fb += period_ns
+                    if next_fb <= now:  # missed slots: skip them, keep the grid
+                        next_fb += ((now - next_fb) // period_ns + 1) * period_ns
+                else:
+                    self.core.advance(now)
+                tx = []
+                while self._delayed_tx and self._delayed_tx[0][0] <= now:
+                    tx.append(heapq.heappop(self._delayed_tx)[2])
+            for data in tx:
+                self._send(data)
+
+    def _drain(self, sock: socket.socket) -> None:
+        while True:
+            try:
+                data, src = sock.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return  # e.g. ICMP port unreachable from a gone peer: nothing to read
+            rx_ns = self._clock()
+            with self._lock:
+                src_addr: Address = (str(src[0]), int(src[1]))
+                if self._allowed is not None and src_addr != self._allowed:
+                    self._c["foreign"] += 1
+                    continue
+                f = self._faults
+                if f.command_loss and self._rng.random() < f.command_loss:
+                    self._c["drop_cmd"] += 1
+                    continue
+                if f.command_corrupt and self._rng.random() < f.command_corrupt:
+                    data = self._corrupt(data)
+                    self._c["corrupt_cmd"] += 1
+                jitter = self._rng.uniform(0.0, f.jitter_s) if f.jitter_s else 0.0
+                delay = f.command_delay_s + jitter
+                if delay > 0.0:
+                    self._n += 1
+                    heapq.heappush(
+                        self._delayed_rx, (rx_ns + round(delay * 1e9), self._n, data, src_addr)
+                    )
+                else:
+                    self._deliver(data, src_addr, rx_ns)
+
+    def _deliver(self, data: bytes, src: Address, rx_ns: int) -> None:
+        if self.core.on_datagram(data, rx_ns) is not None:
+            self._peer = src
+
+    def _emit(self, now: int) -> None:
+        dest = self.config.reply_to or self._peer
+        if dest is None:
+            self.core.advance(now)
+            return
+        data = self.core.feedback(now)
+        f = self._faults
+        if f.feedback_loss and self._rng.random() < f.feedback_loss:
+            self._c["drop_fb"] += 1
+            return
+        if f.feedback_corrupt and self._rng.random() < f.feedback_corrupt:
+            data = self._corrupt(data)
+            self._c["corrupt_fb"] += 1
+        delay = f.feedback_delay_s + (self._rng.uniform(0, f.jitter_s) if f.jitter_s else 0.0)
+        self._n += 1
+        heapq.heappush(self._delayed_tx, (now + round(delay * 1e9), self._n, data))
+
+    def _corrupt(self, data: bytes) -> bytes:
+        if not data:
+            return data
+        raw = bytearray(data)
+        raw[self._rng.randrange(len(raw))] ^= 1 << self._rng.randrange(8)
+        return bytes(raw)
+
+    def _send(self, data: bytes) -> None:
+        dest = self.config.reply_to or self._peer
+        sock = self._sock
+        if dest is None or sock is None:
+            return
+        with contextlib.suppress(OSError):  # a peer that went away: the next one may come
+            sock.sendto(data, dest)
