@@ -12,8 +12,9 @@ distance (Σ_j (v − j·a·dt)·dt ≤ v²/(2a)); by induction it stays compati
 with the acceleration bound on every following cycle.
 
 Priority when bounds conflict (only if the start state is already
-inconsistent): position over speed over acceleration. The result is always
-inside the position and speed limits.
+inconsistent): position over speed over acceleration. An axis that starts
+beyond a position limit is brought back at the allowed speed, never made to
+jump; otherwise the result is always inside the position and speed limits.
 """
 
 from __future__ import annotations
@@ -53,6 +54,39 @@ def braking_speed_bound(distance: FloatArray, accel_max: FloatArray, dt_s: float
     return np.asarray(a * (-dt_s + np.sqrt(dt_s * dt_s + 2.0 * d / a)), dtype=np.float64)
 
 
+def step_window(
+    previous: FloatArray,
+    previous_speed: FloatArray,
+    dt_s: float,
+    lower: FloatArray,
+    upper: FloatArray,
+    speed_max: FloatArray,
+    accel_max: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Positions reachable this cycle within every limit: ``(low, high)`` per axis.
+
+    The speed window is the acceleration window ``v_prev ± a·dt`` clipped into
+    the higher-priority window (speed, and braking before the position
+    limits), which always holds 0; clipping keeps ``low ≤ high``.
+    ``lower``/``upper`` already include any margin.
+    """
+    if not dt_s > 0.0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s}")
+    v_hi = np.minimum(speed_max, braking_speed_bound(upper - previous, accel_max, dt_s))
+    v_lo = np.maximum(-speed_max, -braking_speed_bound(previous - lower, accel_max, dt_s))
+    dv = accel_max * dt_s
+    lo = np.minimum(np.maximum(previous_speed - dv, v_lo), v_hi)
+    hi = np.minimum(np.maximum(previous_speed + dv, v_lo), v_hi)
+    low = previous + lo * dt_s
+    high = previous + hi * dt_s
+    # Clip to the position limits, except on the side an axis is already beyond
+    # (an inconsistent start): there it comes back at the allowed speed, no jump.
+    low = np.where(previous < lower, low, np.maximum(low, lower))
+    high = np.where(previous > upper, high, np.minimum(high, upper))
+    low = np.minimum(low, high)  # rounding only: the windows are consistent by construction
+    return np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+
+
 def limit_step(
     target: FloatArray,
     previous: FloatArray,
@@ -69,19 +103,11 @@ def limit_step(
 
     Arrays have one entry per axis (any consistent units: m, rad, per s, per s²).
     ``lower``/``upper`` already include any margin. Returns the commanded
-    position and the speed ``(position − previous)/dt``.
+    position (``target`` clipped into :func:`step_window`) and the speed
+    ``(position − previous)/dt``.
     """
-    if dt_s <= 0.0:
-        raise ValueError(f"dt_s must be > 0, got {dt_s}")
-    v_req = (target - previous) / dt_s
-    # Higher-priority interval (position via braking, then speed); it always holds 0.
-    v_hi = np.minimum(speed_max, braking_speed_bound(upper - previous, accel_max, dt_s))
-    v_lo = np.maximum(-speed_max, -braking_speed_bound(previous - lower, accel_max, dt_s))
-    # Acceleration first, then the higher-priority interval: where the two do not
-    # intersect (an inconsistent start), the higher priority wins.
-    v = np.clip(v_req, previous_speed - accel_max * dt_s, previous_speed + accel_max * dt_s)
-    v = np.clip(v, v_lo, v_hi)
-    pos = np.clip(previous + v * dt_s, lower, upper)
+    low, high = step_window(previous, previous_speed, dt_s, lower, upper, speed_max, accel_max)
+    pos = np.minimum(np.maximum(target, low), high)
     v = (pos - previous) / dt_s
     clamped = np.abs(pos - target) > tol
     return LimitedStep(position=pos, speed=v, clamped=clamped)
