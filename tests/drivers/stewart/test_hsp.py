@@ -237,3 +237,26 @@ def test_codec_registry_finds_a_lab_codec_and_refuses_unknown_names():
         make_codec("nope", WireMode.LENGTH)
     with pytest.raises(ConfigError, match="cannot be imported"):
         make_codec("hsp1", WireMode.LENGTH, module="no_such_module_here")
+
+
+def _doc_examples() -> list[bytes]:
+    """The hex blocks of docs/stewart-protocol.md section 7, in order."""
+    from pathlib import Path
+
+    text = (Path(__file__).parents[3] / "docs" / "stewart-protocol.md").read_text("utf-8")
+    section = text.split("## 7. Examples", 1)[1].split("\n## 8.", 1)[0]
+    blocks = section.split("```")[1::2]
+    out = []
+    for block in blocks:
+        raw = bytearray()
+        for line in block.strip().splitlines():
+            for token in line.split():
+                if len(token) != 2 or not all(c in "0123456789abcdef" for c in token):
+                    break  # the comment column starts
+                raw.append(int(token, 16))
+        out.append(bytes(raw))
+    return out
+
+
+def test_the_protocol_document_shows_the_golden_bytes():
+    assert _doc_examples() == [GOLDEN_LENGTH, GOLDEN_DOF, GOLDEN_FEEDBACK]
