@@ -1,0 +1,642 @@
+"""Flight-controller + precision-landing camera emulator speaking MAVLink 2 (common).
+
+Two layers, as for the other emulated devices:
+
+* :class:`FcCore`, pure and deterministic: given the time since start it
+  returns the MAVLink frames due (``step``) and answers frames it receives
+  (``handle``). Every sample is taken at its nominal time on a fixed-rate
+  schedule and stamped with that time on the emulated autopilot's boot
+  clock; the GPS and the camera deliver later (their latency), first in,
+  first out. Noise comes from per-sensor seeded generators, so a seed and a
+  schedule give the same bytes on every run (``tests`` rely on it).
+* :class:`FlightControllerEmulator`, the device: a UDP link (``udpout`` to the
+  gateway's ``udpin`` by default, as PX4 SITL talks to a ground station), a
+  thread that runs the core on ``time.monotonic_ns``, the lifecycle and the
+  fault setters (thread-safe).
+
+What it sends (system ``system_id``; the camera is its own component,
+MAV_COMP_ID_CAMERA, with its own heartbeat and sequence numbers), default rates:
+
+=====================  ========  =================================================
+HEARTBEAT              1 Hz      autopilot (quadrotor, generic) and camera
+HIGHRES_IMU            250 Hz    specific force, rates (bias + noise), pressure
+SCALED_IMU             off       the same in mG / mrad/s (``rates["scaled_imu"]``)
+ATTITUDE_QUATERNION    50 Hz     the autopilot's attitude estimate (small noise)
+ATTITUDE               10 Hz     the same as Euler angles
+GPS_RAW_INT            5 Hz      σ 1.5 m horizontal, 3 m vertical, dropouts: no fix
+GLOBAL_POSITION_INT    10 Hz     the autopilot's fused position (σ 0.2 m)
+SCALED_PRESSURE        50 Hz     ISA pressure of the head's height + bias + noise
+LANDING_TARGET         30 Hz     per camera frame with the marker in view, after
+                                 30–100 ms; BODY_FRD position, image angles, q
+TIMESYNC               on request, ``tc1`` = boot clock in ns
+COMMAND_ACK            to MAV_CMD_SET_MESSAGE_INTERVAL (which it obeys)
+=====================  ========  =================================================
+
+Faults (``FcCore`` methods, proxied by the emulator): GPS dropout, camera
+blackout, a stream silenced or re-rated, the heartbeat stopped, garbage bytes
+and corrupted checksums on the wire, an autopilot reboot (boot clock and
+sequence numbers restart).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import heapq
+import math
+import random
+import select
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from drivers.mavlink import codec
+from drivers.mavlink.convert import (
+    euler_zyx_from_q,
+    q_from_axis_angle,
+    q_mul,
+    q_NB_frd_from_q_WB,
+    yaw_enu_from_heading_ned,
+)
+from drivers.mavlink.framing import Framer, pack
+from drivers.mavlink.transport import UdpLink, parse_connection
+from drivers.mavlink.wire import MAVLinkMessage, mavlink, new_mav
+from hilmsg.errors import ConfigError, NotReady
+from hilmsg.lifecycle import LifecycleState
+from sim_backends.flight_controller.models import (
+    BaroModel,
+    BaroParams,
+    CameraModel,
+    CameraParams,
+    GpsModel,
+    GpsParams,
+    ImuModel,
+    ImuParams,
+)
+from sim_backends.flight_controller.truth import TruthSource, TruthState
+
+STREAMS = (
+    "heartbeat",
+    "imu",
+    "scaled_imu",
+    "attitude_quaternion",
+    "attitude",
+    "gps",
+    "global_position",
+    "baro",
+    "camera",
+)
+_MSG_STREAM = {
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT: "heartbeat",
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: "imu",
+    mavlink.MAVLINK_MSG_ID_SCALED_IMU: "scaled_imu",
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "attitude_quaternion",
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: "attitude",
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: "gps",
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: "global_position",
+    mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: "baro",
+}
+# 2023-11-14T22:13:20Z: a fixed Unix time so Unix-stamped runs are reproducible too.
+DEFAULT_UNIX_BASE_NS = 1_700_000_000 * 10**9
+_DATAGRAM_BYTES = 1400  # batch frames into datagrams below a typical MTU, as PX4 does
+
+
+def _default_rates() -> dict[str, float]:
+    return {
+        "heartbeat": 1.0,
+        "imu": ImuParams().rate_hz,
+        "scaled_imu": 0.0,
+        "attitude_quaternion": 50.0,
+        "attitude": 10.0,
+        "gps": GpsParams().rate_hz,
+        "global_position": 10.0,
+        "baro": BaroParams().rate_hz,
+        "camera": CameraParams().rate_hz,
+    }
+
+
+@dataclass(frozen=True)
+class FcEmulatorConfig:
+    """The emulated flight controller. Rates in Hz (0 disables a stream)."""
+
+    connection: str = "udpout:127.0.0.1:14550"
+    system_id: int = 1
+    component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1
+    camera_component_id: int = mavlink.MAV_COMP_ID_CAMERA
+    seed: int = 0
+    frame: codec.FrameContext = field(default_factory=codec.FrameContext)
+    imu: ImuParams = field(default_factory=ImuParams)
+    gps: GpsParams = field(default_factory=GpsParams)
+    baro: BaroParams = field(default_factory=BaroParams)
+    camera: CameraParams = field(default_factory=CameraParams)
+    rates: dict[str, float] = field(default_factory=_default_rates)
+    attitude_noise_rad: float = 0.002  # the autopilot's own attitude estimate error, 1σ
+    position_noise_m: float = 0.2  # its fused position error (GLOBAL_POSITION_INT), 1σ
+    boot_offset_s: float = 42.0  # the autopilot's uptime when the emulator starts
+    clock_skew_ppm: float = 0.0  # its crystal against the gateway's clock
+    unix_time_usec: bool = False  # time_usec fields in Unix time instead of since boot
+    unix_base_ns: int = DEFAULT_UNIX_BASE_NS  # Unix time at the emulator's start
+    max_backlog_s: float = 0.05  # after a stall longer than this, missed samples are skipped
+
+    def __post_init__(self) -> None:
+        for name in ("system_id", "component_id", "camera_component_id"):
+            if not 1 <= getattr(self, name) <= 255:
+                raise ConfigError(f"{name} must be within 1..255")
+        unknown = set(self.rates) - set(STREAMS)
+        if unknown:
+            raise ConfigError(f"unknown emulator streams {sorted(unknown)}; known: {STREAMS}")
+        for name, hz in self.rates.items():
+            if not (math.isfinite(hz) and 0.0 <= hz <= 2000.0):
+                raise ConfigError(f"rate of {name} = {hz!r} Hz: expected 0–2000 Hz")
+        if not (self.boot_offset_s >= 0.0 and abs(self.clock_skew_ppm) < 1000.0):
+            raise ConfigError("boot_offset_s must be ≥ 0 and |clock_skew_ppm| < 1000")
+        if not self.max_backlog_s > 0.0:
+            raise ConfigError("max_backlog_s must be > 0")
+
+    def with_rates(self, **rates: float) -> FcEmulatorConfig:
+        return replace(self, rates={**self.rates, **rates})
+
+
+class FcCore:
+    """The emulator's deterministic heart: time in, MAVLink frames out. No sockets, no clock."""
+
+    def __init__(self, config: FcEmulatorConfig, truth: TruthSource) -> None:
+        self.config = cfg = config
+        self.truth = truth
+        full = _default_rates()
+        full.update(cfg.rates)
+        self.rates = full
+        self.mav = new_mav(cfg.system_id, cfg.component_id)
+        self.cam_mav = new_mav(cfg.system_id, cfg.camera_component_id)
+        seed = cfg.seed
+        self.imu = ImuModel(cfg.imu, random.Random(f"{seed}/imu"))
+        self.gps = GpsModel(cfg.gps, random.Random(f"{seed}/gps"))
+        self.baro = BaroModel(cfg.baro, cfg.frame, random.Random(f"{seed}/baro"))
+        self.camera = CameraModel(cfg.camera, random.Random(f"{seed}/camera"))
+        self._est_rng = random.Random(f"{seed}/estimate")
+        self._wire_rng = random.Random(f"{seed}/wire")
+        self._cam_rng = random.Random(f"{seed}/camera-latency")
+        self._framer = Framer(new_mav(cfg.system_id, cfg.component_id), datagram=True)
+        self.enabled = dict.fromkeys(STREAMS, True)
+        self._next_ns: dict[str, int] = dict.fromkeys(STREAMS, 0)
+        self._last_sample_ns: dict[str, int | None] = dict.fromkeys(STREAMS, None)
+        self._delayed: list[tuple[int, int, bytes, str]] = []  # send time, order, frame, source
+        self._order = 0
+        self._cam_last_send_ns = 0
+        self._boot_zero_ns = -round(cfg.boot_offset_s * 1e9)  # emulator time of the last boot
+        self.garbage_p = 0.0
+        self.crc_error_p = 0.0
+        self.sent: dict[str, int] = dict.fromkeys((*STREAMS, "landing_target", "timesync"), 0)
+        self.missed = 0
+        self.reboots = 0
+        self.timesync_answered = 0
+        self.commands: list[tuple[int, float, float]] = []
+        self._truth_cache: tuple[int, TruthState] | None = None
+
+    # --- clocks --------------------------------------------------------------------------------
+    def boot_ns(self, t_ns: int) -> int:
+        """The autopilot's time since boot (ns) at emulator time ``t_ns``."""
+        return round((t_ns - self._boot_zero_ns) * (1.0 + self.config.clock_skew_ppm * 1e-6))
+
+    def _time_usec(self, t_ns: int) -> int:
+        if self.config.unix_time_usec:
+            return (self.config.unix_base_ns + t_ns) // 1000
+        return max(1, self.boot_ns(t_ns) // 1000)
+
+    def _time_boot_ms(self, t_ns: int) -> int:
+        return max(1, self.boot_ns(t_ns) // 1_000_000) % (2**32)
+
+    def _truth(self, t_ns: int) -> TruthState:
+        c = self._truth_cache
+        if c is not None and c[0] == t_ns:
+            return c[1]
+        s = self.truth.sample(t_ns * 1e-9)
+        self._truth_cache = (t_ns, s)
+        return s
+
+    # --- faults --------------------------------------------------------------------------------
+    def inject_gps_dropout(self, t_ns: int, duration_s: float) -> None:
+        self.gps.force_dropout(t_ns * 1e-9, duration_s)
+
+    def inject_camera_blackout(self, t_ns: int, duration_s: float) -> None:
+        self.camera.force_blackout(t_ns * 1e-9, duration_s)
+
+    def set_stream_enabled(self, stream: str, enabled: bool) -> None:
+        if stream not in self.enabled:
+            raise ConfigError(f"unknown stream {stream!r}; known: {STREAMS}")
+        self.enabled[stream] = enabled
+
+    def set_rate(self, stream: str, hz: float) -> None:
+        if stream not in self.rates or not (math.isfinite(hz) and 0.0 <= hz <= 2000.0):
+            raise ConfigError(f"rate {hz!r} Hz for stream {stream!r} refused")
+        self.rates[stream] = hz
+
+    def set_corruption(self, garbage_p: float = 0.0, crc_error_p: float = 0.0) -> None:
+        """Per frame: the probability of garbage bytes before it, and of a corrupted checksum."""
+        if not (0.0 <= garbage_p <= 1.0 and 0.0 <= crc_error_p <= 1.0):
+            raise ConfigError("corruption probabilities must be within [0, 1]")
+        self.garbage_p, self.crc_error_p = garbage_p, crc_error_p
+
+    def reboot(self, t_ns: int) -> None:
+        """The autopilot restarts: boot clock from 0, sequence numbers from 0."""
+        self._boot_zero_ns = t_ns
+        self.mav.seq = 0
+        # What the autopilot had queued (its GPS fix) dies with it; the camera is a separate box.
+        self._delayed = [d for d in self._delayed if d[3] == "camera"]
+        heapq.heapify(self._delayed)
+        self.reboots += 1
+        self._next_ns["heartbeat"] = t_ns
+
+    # --- the schedule --------------------------------------------------------------------------
+    def next_due_ns(self) -> int:
+        """Emulator time of the next frame to send (imminent sample or delayed delivery)."""
+        due = [self._next_ns[s] for s in STREAMS if self.enabled[s] and self.rates[s] > 0.0]
+        if self._delayed:
+            due.append(self._delayed[0][0])
+        return min(due) if due else 2**62
+
+    def step(self, t_ns: int) -> list[bytes]:
+        """Frames due at or before ``t_ns`` (emulator time since start), in sending order."""
+        out: list[tuple[int, int, bytes]] = []
+        backlog = round(self.config.max_backlog_s * 1e9)
+        for stream in STREAMS:
+            hz = self.rates[stream]
+            if hz <= 0.0:
+                continue
+            period = round(1e9 / hz)
+            nxt = self._next_ns[stream]
+            if not self.enabled[stream]:
+                # Silenced: keep the schedule running so re-enabling resumes on the grid.
+                while nxt <= t_ns:
+                    nxt += period
+                self._next_ns[stream] = nxt
+                continue
+            if t_ns - nxt > backlog:
+                skipped = (t_ns - nxt - backlog) // period + 1
+                self.missed += skipped
+                nxt += skipped * period
+            while nxt <= t_ns:
+                for frame in self._produce(stream, nxt):
+                    self._order += 1
+                    out.append((nxt, self._order, frame))
+                self._last_sample_ns[stream] = nxt
+                nxt += period
+            self._next_ns[stream] = nxt
+        while self._delayed and self._delayed[0][0] <= t_ns:
+            send_ns, order, frame, _source = heapq.heappop(self._delayed)
+            out.append((send_ns, order, frame))
+        out.sort()
+        return [self._corrupt(f) for _, _, f in out]
+
+    def _corrupt(self, frame: bytes) -> bytes:
+        rng = self._wire_rng
+        if self.crc_error_p > 0.0 and rng.random() < self.crc_error_p:
+            b = bytearray(frame)
+            i = rng.randrange(10, len(b)) if len(b) > 10 else len(b) - 1
+            b[i] ^= 1 << rng.randrange(8)
+            frame = bytes(b)
+        if self.garbage_p > 0.0 and rng.random() < self.garbage_p:
+            frame = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 24))) + frame
+        return frame
+
+    def _dt_s(self, stream: str, t_ns: int) -> float:
+        last = self._last_sample_ns[stream]
+        return 0.0 if last is None else (t_ns - last) * 1e-9
+
+    def _produce(self, stream: str, t_ns: int) -> list[bytes]:
+        cfg = self.config
+        if stream == "heartbeat":
+            self.sent["heartbeat"] += 1
+            return [
+                pack(
+                    self.mav,
+                    mavlink.MAVLink_heartbeat_message(
+                        mavlink.MAV_TYPE_QUADROTOR,
+                        mavlink.MAV_AUTOPILOT_GENERIC,
+                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                        0,
+                        mavlink.MAV_STATE_ACTIVE,
+                        3,
+                    ),
+                ),
+                pack(
+                    self.cam_mav,
+                    mavlink.MAVLink_heartbeat_message(
+                        mavlink.MAV_TYPE_CAMERA,
+                        mavlink.MAV_AUTOPILOT_INVALID,
+                        0,
+                        0,
+                        mavlink.MAV_STATE_ACTIVE,
+                        3,
+                    ),
+                ),
+            ]
+        truth = self._truth(t_ns)
+        msg: MAVLinkMessage
+        if stream == "imu":
+            accel, gyro = self.imu.sample(truth, self._dt_s(stream, t_ns))
+            msg = codec.highres_imu_msg(
+                self._time_usec(t_ns),
+                accel,
+                gyro,
+                self.baro.mean_pressure_pa(truth),
+                cfg.imu.temperature_c,
+            )
+        elif stream == "scaled_imu":
+            accel, gyro = self.imu.sample(truth, self._dt_s(stream, t_ns))
+            msg = codec.scaled_imu_msg(self._time_boot_ms(t_ns), accel, gyro)
+        elif stream in ("attitude_quaternion", "attitude"):
+            q, omega = self._attitude_estimate(truth)
+            make = (
+                codec.attitude_quaternion_msg
+                if stream == "attitude_quaternion"
+                else codec.attitude_msg
+            )
+            msg = make(self._time_boot_ms(t_ns), q, omega)
+        elif stream == "gps":
+            return self._gps(truth, t_ns)
+        elif stream == "global_position":
+            rng = self._est_rng
+            s = cfg.position_noise_m
+            p = tuple(c + rng.gauss(0.0, s) for c in truth.p_WH_m)
+            yaw = _yaw_of(truth)
+            msg = codec.global_position_int_msg(
+                cfg.frame, self._time_boot_ms(t_ns), (p[0], p[1], p[2]), truth.v_WH_mps, yaw
+            )
+        elif stream == "baro":
+            pressure, temp = self.baro.sample(truth, self._dt_s(stream, t_ns))
+            msg = codec.scaled_pressure_msg(self._time_boot_ms(t_ns), pressure, temp)
+        elif stream == "camera":
+            self._camera(truth, t_ns)
+            return []
+        else:  # pragma: no cover - STREAMS is closed
+            raise AssertionError(stream)
+        self.sent[stream] += 1
+        return [pack(self.mav, msg)]
+
+    def _attitude_estimate(self, truth: TruthState) -> tuple[Any, Any]:
+        rng = self._est_rng
+        s = self.config.attitude_noise_rad
+        if s <= 0.0:
+            return truth.q_WH, truth.omega_H_rad_s
+        axis = (rng.gauss(0.0, 1.0), rng.gauss(0.0, 1.0), rng.gauss(0.0, 1.0))
+        q = q_mul(truth.q_WH, q_from_axis_angle(axis, rng.gauss(0.0, s)))
+        w = truth.omega_H_rad_s
+        omega = (w[0] + rng.gauss(0.0, s), w[1] + rng.gauss(0.0, s), w[2] + rng.gauss(0.0, s))
+        return q, omega
+
+    def _gps(self, truth: TruthState, t_ns: int) -> list[bytes]:
+        r = self.gps.sample(truth, t_ns * 1e-9, self._dt_s("gps", t_ns))
+        msg = codec.gps_raw_int_msg(
+            self.config.frame,
+            self._time_usec(t_ns),
+            r.fix,
+            r.p_W_m,
+            r.v_W_mps,
+            r.h_acc_m,
+            r.v_acc_m,
+            r.satellites,
+        )
+        self.sent["gps"] += 1
+        send_at = t_ns + round(self.config.gps.latency_s * 1e9)
+        frame = pack(self.mav, msg)
+        if send_at <= t_ns:
+            return [frame]
+        self._order += 1
+        heapq.heappush(self._delayed, (send_at, self._order, frame, "autopilot"))
+        return []
+
+    def _camera(self, truth: TruthState, t_ns: int) -> None:
+        fix = self.camera.capture(truth, t_ns * 1e-9)
+        self.sent["camera"] += 1
+        if fix is None:
+            return
+        p = self.config.camera
+        latency = self._cam_rng.uniform(p.latency_min_s, p.latency_max_s)
+        send_at = max(t_ns + round(latency * 1e9), self._cam_last_send_ns)  # FIFO pipeline
+        self._cam_last_send_ns = send_at
+        msg = codec.landing_target_msg(
+            self._time_usec(t_ns),
+            p.target_num,
+            fix.angle_x_rad,
+            fix.angle_y_rad,
+            fix.distance_m,
+            fix.size_x_rad,
+            fix.size_y_rad,
+            fix.p_HD_m,
+            fix.q_HD,
+        )
+        self.sent["landing_target"] += 1
+        self._order += 1
+        heapq.heappush(self._delayed, (send_at, self._order, pack(self.cam_mav, msg), "camera"))
+
+    # --- what the gateway sends ------------------------------------------------------------------
+    def handle(self, data: bytes, t_ns: int) -> list[bytes]:
+        """Frames received at ``t_ns``; returns the replies (TIMESYNC, COMMAND_ACK)."""
+        replies: list[bytes] = []
+        for msg in self._framer.feed(data):
+            name = msg.get_type()
+            if name == "TIMESYNC" and int(msg.tc1) == 0:
+                tc1 = self.boot_ns(t_ns)
+                replies.append(pack(self.mav, mavlink.MAVLink_timesync_message(tc1, int(msg.ts1))))
+                self.sent["timesync"] += 1
+                self.timesync_answered += 1
+            elif name == "COMMAND_LONG" and int(msg.target_system) in (0, self.config.system_id):
+                replies.extend(self._command(msg))
+        return replies
+
+    def _command(self, msg: MAVLinkMessage) -> list[bytes]:
+        cmd = int(msg.command)
+        result = mavlink.MAV_RESULT_UNSUPPORTED
+        if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval_us = int(msg.param1), float(msg.param2)
+            self.commands.append((cmd, float(msg_id), interval_us))
+            stream = _MSG_STREAM.get(msg_id)
+            if msg_id == mavlink.MAVLINK_MSG_ID_LANDING_TARGET:
+                stream = "camera"
+            if stream is not None:
+                if interval_us < 0:
+                    self.rates[stream] = 0.0
+                elif interval_us == 0:
+                    self.rates[stream] = _default_rates()[stream]
+                else:
+                    self.rates[stream] = min(2000.0, 1e6 / interval_us)
+                result = mavlink.MAV_RESULT_ACCEPTED
+            else:
+                result = mavlink.MAV_RESULT_DENIED
+        ack = mavlink.MAVLink_command_ack_message(
+            cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        return [pack(self.mav, ack)]
+
+
+def _yaw_of(truth: TruthState) -> float:
+    heading = euler_zyx_from_q(q_NB_frd_from_q_WB(truth.q_WH))[2]
+    return yaw_enu_from_heading_ned(heading)
+
+
+class FlightControllerEmulator:
+    """The emulated device on a real UDP socket, with the shared lifecycle.
+
+    Before ``activate()`` nothing is sent; from then on frames follow the
+    schedule of :class:`FcCore` on the injected clock. A missed deadline (the
+    thread was late) sends the backlog at once, up to ``max_backlog_s``; older
+    samples are skipped and counted (``core.missed``).
+    """
+
+    def __init__(
+        self,
+        config: FcEmulatorConfig,
+        truth: TruthSource,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self.config = config
+        self._truth = truth
+        self._clock = clock_ns
+        self._state = LifecycleState.UNCONFIGURED
+        self._link: UdpLink | None = None
+        self._core: FcCore | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.start_ns = 0
+        self.datagrams = 0
+        self.error = ""
+
+    @property
+    def state(self) -> LifecycleState:
+        return self._state
+
+    @property
+    def core(self) -> FcCore:
+        if self._core is None:
+            raise NotReady(["the emulator is not configured"])
+        return self._core
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return None if self._link is None else self._link.local_address
+
+    def configure(self) -> None:
+        if self._state not in (LifecycleState.UNCONFIGURED, LifecycleState.INACTIVE):
+            raise NotReady([f"configure() in state {self._state.name}"])
+        ep = parse_connection(self.config.connection)
+        if ep.kind not in ("udpin", "udpout"):
+            raise ConfigError(f"the emulator speaks UDP only, not {ep.kind}")
+        if self._link is None:
+            self._link = UdpLink(ep)
+        self._core = FcCore(self.config, self._truth)
+        self._state = LifecycleState.INACTIVE
+
+    def activate(self) -> None:
+        if self._state == LifecycleState.UNCONFIGURED:
+            self.configure()
+        if self._state == LifecycleState.ACTIVE:
+            return
+        if self._state != LifecycleState.INACTIVE:
+            raise NotReady([f"activate() in state {self._state.name}"])
+        self.start_ns = self._clock()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="fc-emulator", daemon=True)
+        self._state = LifecycleState.ACTIVE
+        self._thread.start()
+
+    start = activate
+
+    def deactivate(self) -> None:
+        """Stop sending; idempotent, never raises."""
+        with contextlib.suppress(Exception):
+            self._stop.set()
+            t = self._thread
+            if t is not None and t is not threading.current_thread():
+                t.join(timeout=2.0)
+            self._thread = None
+            if self._state in (LifecycleState.ACTIVE, LifecycleState.ERROR):
+                self._state = LifecycleState.INACTIVE
+
+    stop = deactivate
+
+    def close(self) -> None:
+        self.deactivate()
+        with contextlib.suppress(Exception):
+            if self._link is not None:
+                self._link.close()
+        self._link = None
+        self._state = LifecycleState.CLOSED
+
+    def __enter__(self) -> FlightControllerEmulator:
+        self.activate()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def now_ns(self) -> int:
+        """Emulator time (since ``activate``)."""
+        return self._clock() - self.start_ns
+
+    # --- fault setters (any thread) --------------------------------------------------------------
+    def inject_gps_dropout(self, duration_s: float) -> None:
+        with self._lock:
+            self.core.inject_gps_dropout(self.now_ns(), duration_s)
+
+    def inject_camera_blackout(self, duration_s: float) -> None:
+        with self._lock:
+            self.core.inject_camera_blackout(self.now_ns(), duration_s)
+
+    def set_stream_enabled(self, stream: str, enabled: bool) -> None:
+        with self._lock:
+            self.core.set_stream_enabled(stream, enabled)
+
+    def set_heartbeat_enabled(self, enabled: bool) -> None:
+        self.set_stream_enabled("heartbeat", enabled)
+
+    def set_rate(self, stream: str, hz: float) -> None:
+        with self._lock:
+            self.core.set_rate(stream, hz)
+
+    def set_corruption(self, garbage_p: float = 0.0, crc_error_p: float = 0.0) -> None:
+        with self._lock:
+            self.core.set_corruption(garbage_p, crc_error_p)
+
+    def reboot(self) -> None:
+        with self._lock:
+            self.core.reboot(self.now_ns())
+
+    # --- the thread ------------------------------------------------------------------------------
+    def _run(self) -> None:
+        link = self._link
+        core = self.core
+        assert link is not None
+        try:
+            while not self._stop.is_set():
+                with self._lock:
+                    frames = core.step(self.now_ns())
+                    due = core.next_due_ns()
+                self._send(link, frames)
+                wait_s = min(max(due - self.now_ns(), 0) * 1e-9, 0.005)
+                ready, _, _ = select.select([link], [], [], wait_s)
+                if ready:
+                    for _ in range(32):
+                        data = link.read()
+                        if not data:
+                            break
+                        with self._lock:
+                            replies = core.handle(data, self.now_ns())
+                        self._send(link, replies)
+        except Exception as exc:  # reported, never silent
+            self.error = f"emulator thread failed: {exc!r}"
+            self._state = LifecycleState.ERROR
+
+    def _send(self, link: UdpLink, frames: list[bytes]) -> None:
+        batch = bytearray()
+        for f in frames:
+            if batch and len(batch) + len(f) > _DATAGRAM_BYTES:
+                link.write(bytes(batch))
+                self.datagrams += 1
+                batch.clear()
+            batch += f
+        if batch:
+            link.write(bytes(batch))
+            self.datagrams += 1
