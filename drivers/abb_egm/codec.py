@@ -1,0 +1,572 @@
+"""EGM codec: bytes ⇄ validated messages in SI units, apart from any transport.
+
+This is the only place where EGM's wire units appear: joints in degrees, linear
+(track) axes and positions in millimetres, quaternions ``u0 = w``. Every name
+holding a wire value carries a ``_deg`` / ``_mm`` suffix; everything returned is
+SI (rad, m, rad/s, m/s).
+
+Validation (:meth:`EgmCodec.decode_robot`, :meth:`EgmCodec.decode_sensor`), each
+failure a :class:`~hilmsg.errors.DecodeError` naming the reason:
+
+* size: empty, or above ``max_datagram_bytes`` (default 4096: an ``EgmRobot``
+  reaches ~1054 bytes, beyond abb_libegm's 1024-byte buffer, so 1024 is no limit);
+* protobuf parse errors (truncated or random bytes);
+* every proto2 ``required`` field present (protobuf's parser does not check);
+* a header with a ``seqno``;
+* list lengths (≤ 6 values, ``dnum`` ≤ 40);
+* every double finite and within a plausible wire range (a joint beyond
+  ±10 000°, a position beyond ±1 km is not a measurement);
+* quaternions of unit norm (±1 %), ``usec`` < 10⁶, ``nsec`` < 10⁹.
+
+Unknown fields (a newer RobotWare) are accepted and counted. Encoding refuses
+non-finite values with :class:`~hilmsg.errors.SafetyError`: nothing is sent.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from itertools import repeat
+from operator import mul
+from typing import Any, NamedTuple
+
+from google.protobuf.message import DecodeError as ProtobufDecodeError
+from google.protobuf.unknown_fields import UnknownFieldSet
+
+from drivers.abb_egm import schema
+from drivers.abb_egm.schema import Profile
+from hilmsg.errors import DecodeError, SafetyError
+from hilmsg.frames import Quat, Vec3
+from hilmsg.robot import MciState, MotorState, RapidState
+
+MAX_VALUES = 6  # joints, external joints, signals, forces per list (specs/egm.md)
+MAX_DNUM = 40
+MAX_ROTARY_DEG = 1.0e4
+MAX_LINEAR_MM = 1.0e6
+MAX_SPEED_DEG_S = 1.0e5  # a speed reference beyond this is garbage, not a command
+MAX_SPEED_MM_S = 1.0e7
+UINT32 = 2**32
+
+_DEG = math.pi / 180.0
+_RAD = 180.0 / math.pi
+
+
+# --- decoded messages (SI) --------------------------------------------------------------------
+# NamedTuples rather than frozen dataclasses: as immutable, and built in a tenth of the time
+# (0.6 µs against 6.5 µs for RobotDatagram), which matters on the 1 ms reply path.
+
+
+class Pose(NamedTuple):
+    """An EGM pose in SI: position (m), orientation ``(w, x, y, z)``, optional Euler (rad)."""
+
+    p_m: Vec3
+    quat: Quat | None
+    euler_rad: Vec3 | None = None
+
+
+class Axes(NamedTuple):
+    """Contents of an ``EgmFeedBack`` / ``EgmPlanned``, SI.
+
+    ``external`` holds the external axes, linear ones (the track) in m, rotary
+    ones in rad (which is which: :attr:`EgmCodec.linear_external`).
+    """
+
+    joints_rad: tuple[float, ...] | None = None
+    external: tuple[float, ...] | None = None
+    pose: Pose | None = None
+    clock: tuple[int, int] | None = None  # (sec, usec) of the controller
+    timestamp: tuple[int, int] | None = None  # (sec, nsec), RobotWare 7.16
+
+
+class RobotDatagram(NamedTuple):
+    """One ``EgmRobot`` (robot → sensor) after validation."""
+
+    seqno: int
+    tm_ms: int
+    mtype: int = schema.MSGTYPE_DATA
+    feedback: Axes | None = None
+    planned: Axes | None = None
+    motor: MotorState = MotorState.UNDEFINED
+    mci: MciState = MciState.UNDEFINED
+    rapid: RapidState = RapidState.UNDEFINED
+    convergence_met: bool | None = None
+    utilization_pct: float | None = None
+    move_index: int | None = None
+    test_signals: tuple[float, ...] = ()
+    force: tuple[float, ...] | None = None  # measured force/torque, N and N·m
+    force_active: bool | None = None
+    old_force_schema: bool = False
+    collision_triggered: bool | None = None
+    collision_quota: tuple[float, ...] = ()
+    rapid_dig: bool | None = None
+    rapid_dnum: tuple[float, ...] = ()
+    torque_ref: tuple[float, ...] = ()  # passed through unconverted (unit not documented)
+    size_bytes: int = 0
+    unknown_fields: int = 0
+    complete: bool = True  # False: only header, feedBack and states decoded (the fast part)
+
+
+class SensorDatagram(NamedTuple):
+    """One ``EgmSensor`` (sensor → robot) after validation, SI."""
+
+    seqno: int
+    tm_ms: int
+    mtype: int
+    planned: Axes | None = None
+    speed_joints_rad_s: tuple[float, ...] | None = None
+    speed_external: tuple[float, ...] | None = None  # m/s (linear) or rad/s
+    speed_cartesian: tuple[float, ...] | None = None  # vx, vy, vz m/s, then rad/s
+    rapid_dig: bool | None = None
+    rapid_dnum: tuple[float, ...] = ()
+    size_bytes: int = 0
+
+
+class PathCorrDatagram(NamedTuple):
+    seqno: int
+    tm_ms: int
+    p_m: Vec3
+    age_ms: int
+
+
+# --- helpers ----------------------------------------------------------------------------------
+
+_isfinite = math.isfinite
+# Enum wire value → project enum (an unknown value never gets here: proto2 enums are closed,
+# so it lands in the unknown fields and the required `state` is reported missing).
+_MOTOR = tuple(MotorState)
+_MCI = tuple(MciState)
+_RAPID = tuple(RapidState)
+
+
+def _values(raw: Any, what: str, limit: float, max_n: int = MAX_VALUES) -> tuple[float, ...]:
+    values = tuple(raw)
+    if not values:
+        return values
+    if len(values) > max_n:
+        raise DecodeError(f"{what}: {len(values)} values, at most {max_n}")
+    # min/max bound the range; the sum times 0 is NaN for any NaN or ±Inf among them.
+    if not (-limit <= min(values) and max(values) <= limit and sum(values) * 0.0 == 0.0):
+        bad = next(v for v in values if not (_isfinite(v) and abs(v) <= limit))
+        raise DecodeError(f"{what}: value {bad!r} is not finite or beyond ±{limit:g}")
+    return values
+
+
+def _finite_out(values: Sequence[float], what: str) -> None:
+    if len(values) > MAX_VALUES:
+        raise SafetyError(f"{what}: {len(values)} values, at most {MAX_VALUES}")
+    if values and not sum(values) * 0.0 == 0.0:  # NaN for any NaN or ±Inf (or overflow)
+        raise SafetyError(f"{what}: non-finite value in {tuple(values)!r}; nothing sent")
+
+
+def _missing_required(msg: Any) -> None:
+    if not msg.IsInitialized():
+        missing = ", ".join(msg.FindInitializationErrors())
+        raise DecodeError(f"missing required field(s): {missing}")
+
+
+class EgmCodec:
+    """Encoder/decoder for both directions of EGM.
+
+    ``linear_external`` says, per external axis, whether it is linear (mm on the
+    wire, m here) or rotary (deg / rad); axes beyond the tuple are rotary. The
+    default is this cell's: one track as ``externalJoints[0]``.
+
+    An instance keeps protobuf message objects for reuse; it is not thread-safe
+    (each thread uses its own codec).
+    """
+
+    def __init__(
+        self,
+        linear_external: tuple[bool, ...] = (True,),
+        max_datagram_bytes: int = 4096,
+        robot_profile: Profile | None = None,
+    ) -> None:
+        if max_datagram_bytes < 64:
+            raise ValueError("max_datagram_bytes below 64 cannot hold an EgmRobot")
+        self.linear_external = linear_external
+        self.max_datagram_bytes = max_datagram_bytes
+        # None: detect the force schema per datagram; else parse with that release's schema.
+        self.robot_profile = robot_profile
+        self._robot = schema.EgmRobot()
+        self._robot_rw6 = schema.EgmRobotRW6()
+        self._sensor = schema.EgmSensor()
+        self._path = schema.EgmSensorPathCorr()
+
+    # --- units ---------------------------------------------------------------------------
+    def _linear(self, i: int) -> bool:
+        return i < len(self.linear_external) and self.linear_external[i]
+
+    def _ext_from_wire(self, raw: Any, what: str) -> tuple[float, ...]:
+        values = _values(raw, what, MAX_LINEAR_MM)
+        out = []
+        for i, v in enumerate(values):
+            if self._linear(i):
+                out.append(v * 1e-3)
+            elif abs(v) > MAX_ROTARY_DEG:
+                raise DecodeError(f"{what}[{i}]: {v!r} deg beyond ±{MAX_ROTARY_DEG:g}")
+            else:
+                out.append(v * _DEG)
+        return tuple(out)
+
+    def _ext_to_wire(self, values: Sequence[float]) -> list[float]:
+        return [v * 1e3 if self._linear(i) else v * _RAD for i, v in enumerate(values)]
+
+    def _ext_speed_from_wire(self, raw: Any, what: str) -> tuple[float, ...]:
+        values = _values(raw, what, MAX_SPEED_MM_S)
+        return tuple(v * 1e-3 if self._linear(i) else v * _DEG for i, v in enumerate(values))
+
+    # --- robot → sensor ----------------------------------------------------------------------
+    def decode_robot(self, data: bytes) -> RobotDatagram:
+        """Parse and validate one ``EgmRobot`` completely; raises :class:`DecodeError`."""
+        return self.complete_robot(data, self.decode_robot_fast(data))
+
+    def decode_robot_fast(self, data: bytes) -> RobotDatagram:
+        """The part of an ``EgmRobot`` a reply needs, validated: header, feedBack, states.
+
+        Checks size, parse, every required field and the header, and validates
+        ``feedBack`` and the states; the rest (planned, force, collision, RAPID
+        data, signals) is left at its defaults (``complete=False``) for
+        :meth:`complete_robot`, which the endpoint calls after the reply is out.
+        """
+        msg, old = self._parse_robot(data)
+        h = msg.header
+        return RobotDatagram(
+            h.seqno,
+            h.tm,
+            h.mtype,
+            self._axes(msg.feedBack, "feedBack") if msg.HasField("feedBack") else None,
+            None,
+            _MOTOR[msg.motorState.state],
+            _MCI[msg.mciState.state],
+            _RAPID[msg.rapidExecState.state],
+            msg.mciConvergenceMet if msg.HasField("mciConvergenceMet") else None,
+            old_force_schema=old and msg.HasField("measuredForce"),
+            size_bytes=len(data),
+            complete=False,
+        )
+
+    def complete_robot(self, data: bytes, fast: RobotDatagram) -> RobotDatagram:
+        """Validate the rest of ``data`` (decoded by :meth:`decode_robot_fast` into ``fast``)."""
+        msg, old = self._parse_robot(data)
+        pl = self._axes(msg.planned, "planned") if msg.HasField("planned") else None
+        force: tuple[float, ...] | None = None
+        force_active: bool | None = None
+        if msg.HasField("measuredForce"):
+            mf = msg.measuredForce
+            force = _values(mf.force, "measuredForce.force", 1e7)
+            if not old and mf.HasField("fcActive"):
+                force_active = mf.fcActive
+        util: float | None = None
+        if msg.HasField("utilizationRate"):
+            util = msg.utilizationRate
+            if not _isfinite(util) or not 0.0 <= util <= 1000.0:
+                raise DecodeError(f"utilizationRate {util!r} % is not in 0..1000")
+        coll_trig: bool | None = None
+        coll_quota: tuple[float, ...] = ()
+        if msg.HasField("CollisionInfo"):
+            ci = msg.CollisionInfo
+            coll_trig = ci.collsionTriggered if ci.HasField("collsionTriggered") else None
+            coll_quota = _values(ci.collDetQuota, "CollisionInfo.collDetQuota", 1e6)
+        dig: bool | None = None
+        dnum: tuple[float, ...] = ()
+        if msg.HasField("RAPIDfromRobot"):
+            rd = msg.RAPIDfromRobot
+            dig = rd.digVal if rd.HasField("digVal") else None
+            dnum = _values(rd.dnum, "RAPIDfromRobot.dnum", 1e300, MAX_DNUM)
+        return fast._replace(
+            planned=pl,
+            utilization_pct=util,
+            move_index=msg.moveIndex if msg.HasField("moveIndex") else None,
+            test_signals=_values(msg.testSignals.signals, "testSignals", 1e300),
+            force=force,
+            force_active=force_active,
+            collision_triggered=coll_trig,
+            collision_quota=coll_quota,
+            rapid_dig=dig,
+            rapid_dnum=dnum,
+            torque_ref=_values(msg.torqueRef.joints, "torqueRef", 1e7),
+            unknown_fields=len(UnknownFieldSet(msg)),
+            complete=True,
+        )
+
+    def _parse_robot(self, data: bytes) -> tuple[Any, bool]:
+        n = len(data)
+        if n == 0:
+            raise DecodeError("empty datagram")
+        if n > self.max_datagram_bytes:
+            raise DecodeError(f"datagram of {n} bytes exceeds {self.max_datagram_bytes}")
+        old = self.robot_profile is not None and self.robot_profile.old_force
+        msg = self._robot_rw6 if old else self._robot
+        try:
+            msg.ParseFromString(data)
+            if (
+                self.robot_profile is None
+                and msg.HasField("measuredForce")
+                and len(UnknownFieldSet(msg.measuredForce))
+            ):
+                # Field 1 arrived with the wire type of the old `repeated double force`.
+                msg = self._robot_rw6
+                msg.ParseFromString(data)
+                old = True
+        except ProtobufDecodeError as exc:
+            raise DecodeError(f"not an EgmRobot ({n} bytes): {exc}") from exc
+        if not msg.IsInitialized():
+            missing = ", ".join(msg.FindInitializationErrors())
+            raise DecodeError(f"missing required field(s): {missing}")
+        if not msg.HasField("header") or not msg.header.HasField("seqno"):
+            raise DecodeError("EgmRobot without header.seqno")
+        return msg, old
+
+    def _axes(self, m: Any, what: str) -> Axes:
+        joints = None
+        if m.HasField("joints"):
+            joints_deg = _values(m.joints.joints, f"{what}.joints", MAX_ROTARY_DEG)
+            joints = tuple(map(mul, joints_deg, repeat(_DEG)))
+        ext = None
+        if m.HasField("externalJoints"):
+            ext = self._ext_from_wire(m.externalJoints.joints, f"{what}.externalJoints")
+        pose = self._pose(m.cartesian, f"{what}.cartesian") if m.HasField("cartesian") else None
+        clock = None
+        if m.HasField("time"):
+            if m.time.usec >= 1_000_000:
+                raise DecodeError(f"{what}.time.usec = {m.time.usec} is not below 10^6")
+            clock = (m.time.sec, m.time.usec)
+        stamp = None
+        if m.HasField("timeStamp"):
+            if m.timeStamp.nsec >= 1_000_000_000:
+                raise DecodeError(f"{what}.timeStamp.nsec = {m.timeStamp.nsec} is not below 10^9")
+            stamp = (m.timeStamp.sec, m.timeStamp.nsec)
+        return Axes(joints, ext, pose, clock, stamp)
+
+    def _pose(self, m: Any, what: str) -> Pose:
+        if not m.HasField("pos"):
+            raise DecodeError(f"{what} without pos")
+        p_mm = _values((m.pos.x, m.pos.y, m.pos.z), f"{what}.pos", MAX_LINEAR_MM)
+        quat: Quat | None = None
+        if m.HasField("orient"):
+            o = m.orient
+            q = _values((o.u0, o.u1, o.u2, o.u3), f"{what}.orient", 2.0)
+            norm = math.sqrt(sum(v * v for v in q))
+            if abs(norm - 1.0) > 0.01:
+                raise DecodeError(f"{what}.orient: quaternion norm {norm:.6g} is not 1")
+            quat = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+        euler: Vec3 | None = None
+        if m.HasField("euler"):
+            e = _values((m.euler.x, m.euler.y, m.euler.z), f"{what}.euler", MAX_ROTARY_DEG)
+            euler = (e[0] * _DEG, e[1] * _DEG, e[2] * _DEG)
+        return Pose((p_mm[0] * 1e-3, p_mm[1] * 1e-3, p_mm[2] * 1e-3), quat, euler)
+
+    def encode_robot(self, dg: RobotDatagram, profile: Profile = Profile.RW_7_16) -> bytes:
+        """Encode an ``EgmRobot`` with the fields ``profile``'s controller fills (emulator side)."""
+        fields = profile.robot_fields
+        msg = self._robot_rw6 if profile.old_force else self._robot
+        msg.Clear()
+        h = msg.header
+        h.seqno = dg.seqno % UINT32
+        h.tm = dg.tm_ms % UINT32
+        h.mtype = dg.mtype
+        if dg.feedback is not None:
+            self._axes_to_wire(msg.feedBack, dg.feedback, profile, "feedBack")
+        if dg.planned is not None:
+            self._axes_to_wire(msg.planned, dg.planned, profile, "planned")
+        msg.motorState.state = int(dg.motor)
+        msg.mciState.state = int(dg.mci)
+        msg.rapidExecState.state = int(dg.rapid)
+        if dg.convergence_met is not None:
+            msg.mciConvergenceMet = dg.convergence_met
+        if dg.test_signals:
+            msg.testSignals.signals.extend(dg.test_signals)
+        if dg.force is not None:
+            _finite_out(dg.force, "measuredForce.force")
+            msg.measuredForce.force.extend(dg.force)
+            if not profile.old_force and dg.force_active is not None:
+                msg.measuredForce.fcActive = dg.force_active
+        if dg.utilization_pct is not None and "utilizationRate" in fields:
+            msg.utilizationRate = dg.utilization_pct
+        if dg.move_index is not None and "moveIndex" in fields:
+            msg.moveIndex = dg.move_index % UINT32
+        if "CollisionInfo" in fields and (dg.collision_triggered is not None or dg.collision_quota):
+            if dg.collision_triggered is not None:
+                msg.CollisionInfo.collsionTriggered = dg.collision_triggered
+            msg.CollisionInfo.collDetQuota.extend(dg.collision_quota)
+        if "RAPIDfromRobot" in fields and (dg.rapid_dig is not None or dg.rapid_dnum):
+            if dg.rapid_dig is not None:
+                msg.RAPIDfromRobot.digVal = dg.rapid_dig
+            msg.RAPIDfromRobot.dnum.extend(dg.rapid_dnum)
+        if dg.torque_ref and "torqueRef" in fields:
+            msg.torqueRef.joints.extend(dg.torque_ref)
+        out: bytes = msg.SerializeToString()
+        return out
+
+    def _axes_to_wire(self, m: Any, axes: Axes, profile: Profile, what: str) -> None:
+        if axes.joints_rad is not None:
+            _finite_out(axes.joints_rad, f"{what}.joints")
+            m.joints.joints.extend([v * _RAD for v in axes.joints_rad])
+        if axes.pose is not None:
+            self._pose_to_wire(m.cartesian, axes.pose, what)
+        if axes.external is not None:
+            _finite_out(axes.external, f"{what}.externalJoints")
+            m.externalJoints.joints.extend(self._ext_to_wire(axes.external))
+        if axes.clock is not None:
+            m.time.sec, m.time.usec = axes.clock
+        if axes.timestamp is not None and profile.timestamp:
+            m.timeStamp.sec, m.timeStamp.nsec = axes.timestamp
+
+    @staticmethod
+    def _pose_to_wire(m: Any, pose: Pose, what: str) -> None:
+        _finite_out(pose.p_m, f"{what}.pos")
+        m.pos.x, m.pos.y, m.pos.z = (v * 1e3 for v in pose.p_m)
+        if pose.quat is not None:
+            _finite_out(pose.quat, f"{what}.orient")
+            m.orient.u0, m.orient.u1, m.orient.u2, m.orient.u3 = pose.quat
+        if pose.euler_rad is not None:
+            _finite_out(pose.euler_rad, f"{what}.euler")
+            m.euler.x, m.euler.y, m.euler.z = (v * _RAD for v in pose.euler_rad)
+
+    # --- sensor → robot ----------------------------------------------------------------------
+    def encode_sensor_joints(
+        self,
+        seqno: int,
+        tm_ms: int,
+        joints_rad: Sequence[float],
+        external: Sequence[float] = (),
+        speed_rad_s: Sequence[float] | None = None,
+        speed_external: Sequence[float] | None = None,
+        rapid_dnum: Sequence[float] = (),
+    ) -> bytes:
+        """An ``EgmSensor`` in joint mode (``mtype = CORRECTION``). SI in, deg/mm out."""
+        _finite_out(joints_rad, "planned.joints")
+        _finite_out(external, "planned.externalJoints")
+        m = self._sensor
+        m.Clear()
+        h = m.header
+        h.seqno = seqno % UINT32
+        h.tm = tm_ms % UINT32
+        h.mtype = schema.MSGTYPE_CORRECTION
+        m.planned.joints.joints.extend(map(mul, joints_rad, repeat(_RAD)))
+        if external:
+            m.planned.externalJoints.joints.extend(self._ext_to_wire(external))
+        if speed_rad_s is not None:
+            _finite_out(speed_rad_s, "speedRef.joints")
+            m.speedRef.joints.joints.extend(map(mul, speed_rad_s, repeat(_RAD)))
+        if speed_external is not None:
+            _finite_out(speed_external, "speedRef.externalJoints")
+            m.speedRef.externalJoints.joints.extend(self._ext_to_wire(speed_external))
+        if rapid_dnum:
+            if len(rapid_dnum) > MAX_DNUM:
+                raise SafetyError(f"RAPIDtoRobot.dnum: {len(rapid_dnum)} values, at most 40")
+            for v in rapid_dnum:
+                if not _isfinite(v):
+                    raise SafetyError("RAPIDtoRobot.dnum: non-finite value; nothing sent")
+            m.RAPIDtoRobot.dnum.extend(rapid_dnum)
+        out: bytes = m.SerializeToString()
+        return out
+
+    def encode_sensor_pose(
+        self,
+        seqno: int,
+        tm_ms: int,
+        pose: Pose,
+        external: Sequence[float] = (),
+        speed_cartesian: Sequence[float] | None = None,
+        speed_external: Sequence[float] | None = None,
+    ) -> bytes:
+        """An ``EgmSensor`` in pose mode: ``planned.cartesian`` (mm, quaternion).
+
+        ``speed_cartesian`` is (vx, vy, vz) m/s followed by (wx, wy, wz) rad/s;
+        on the wire mm/s and deg/s.
+        """
+        if pose.quat is None and pose.euler_rad is None:
+            raise SafetyError("pose target without orientation; nothing sent")
+        _finite_out(external, "planned.externalJoints")
+        m = self._sensor
+        m.Clear()
+        h = m.header
+        h.seqno = seqno % UINT32
+        h.tm = tm_ms % UINT32
+        h.mtype = schema.MSGTYPE_CORRECTION
+        self._pose_to_wire(m.planned.cartesian, pose, "planned.cartesian")
+        if external:
+            m.planned.externalJoints.joints.extend(self._ext_to_wire(external))
+        if speed_cartesian is not None:
+            _finite_out(speed_cartesian, "speedRef.cartesians")
+            wire = [v * 1e3 for v in speed_cartesian[:3]] + [v * _RAD for v in speed_cartesian[3:]]
+            m.speedRef.cartesians.value.extend(wire)
+        if speed_external is not None:
+            _finite_out(speed_external, "speedRef.externalJoints")
+            m.speedRef.externalJoints.joints.extend(self._ext_to_wire(speed_external))
+        out: bytes = m.SerializeToString()
+        return out
+
+    def encode_path_corr(self, seqno: int, tm_ms: int, p_m: Vec3, age_ms: int) -> bytes:
+        """An ``EgmSensorPathCorr`` (``mtype = PATH_CORRECTION``): a position offset, mm."""
+        _finite_out(p_m, "pathCorr.pos")
+        m = self._path
+        m.Clear()
+        m.header.seqno = seqno % UINT32
+        m.header.tm = tm_ms % UINT32
+        m.header.mtype = schema.MSGTYPE_PATH_CORRECTION
+        m.pathCorr.pos.x, m.pathCorr.pos.y, m.pathCorr.pos.z = (v * 1e3 for v in p_m)
+        m.pathCorr.age = max(0, int(age_ms)) % UINT32
+        out: bytes = m.SerializeToString()
+        return out
+
+    def decode_sensor(self, data: bytes) -> SensorDatagram:
+        """Parse and validate one ``EgmSensor`` (what a robot controller receives)."""
+        n = len(data)
+        if n == 0:
+            raise DecodeError("empty datagram")
+        if n > self.max_datagram_bytes:
+            raise DecodeError(f"datagram of {n} bytes exceeds {self.max_datagram_bytes}")
+        m = self._sensor
+        try:
+            m.ParseFromString(data)
+        except ProtobufDecodeError as exc:
+            raise DecodeError(f"not an EgmSensor ({n} bytes): {exc}") from exc
+        _missing_required(m)
+        if not m.HasField("header") or not m.header.HasField("seqno"):
+            raise DecodeError("EgmSensor without header.seqno")
+        planned = self._axes(m.planned, "planned") if m.HasField("planned") else None
+        sj = se = sc = None
+        if m.HasField("speedRef"):
+            sr = m.speedRef
+            if sr.HasField("joints"):
+                sj_deg = _values(sr.joints.joints, "speedRef.joints", MAX_SPEED_DEG_S)
+                sj = tuple(v * _DEG for v in sj_deg)
+            if sr.HasField("externalJoints"):
+                se = self._ext_speed_from_wire(sr.externalJoints.joints, "speedRef.externalJoints")
+            if sr.HasField("cartesians"):
+                c = _values(sr.cartesians.value, "speedRef.cartesians", MAX_SPEED_MM_S)
+                sc = tuple(v * 1e-3 for v in c[:3]) + tuple(v * _DEG for v in c[3:])
+        dig: bool | None = None
+        dnum: tuple[float, ...] = ()
+        if m.HasField("RAPIDtoRobot"):
+            rd = m.RAPIDtoRobot
+            dig = rd.digVal if rd.HasField("digVal") else None
+            dnum = _values(rd.dnum, "RAPIDtoRobot.dnum", 1e300, MAX_DNUM)
+        return SensorDatagram(
+            seqno=m.header.seqno,
+            tm_ms=m.header.tm,
+            mtype=m.header.mtype,
+            planned=planned,
+            speed_joints_rad_s=sj,
+            speed_external=se,
+            speed_cartesian=sc,
+            rapid_dig=dig,
+            rapid_dnum=dnum,
+            size_bytes=n,
+        )
+
+    def decode_path_corr(self, data: bytes) -> PathCorrDatagram:
+        m = self._path
+        try:
+            m.ParseFromString(data)
+        except ProtobufDecodeError as exc:
+            raise DecodeError(f"not an EgmSensorPathCorr: {exc}") from exc
+        _missing_required(m)
+        if not m.HasField("pathCorr") or not m.header.HasField("seqno"):
+            raise DecodeError("EgmSensorPathCorr without header.seqno or pathCorr")
+        p = _values((m.pathCorr.pos.x, m.pathCorr.pos.y, m.pathCorr.pos.z), "pos", MAX_LINEAR_MM)
+        return PathCorrDatagram(
+            m.header.seqno, m.header.tm, (p[0] * 1e-3, p[1] * 1e-3, p[2] * 1e-3), m.pathCorr.age
+        )

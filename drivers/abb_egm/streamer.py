@@ -1,0 +1,569 @@
+"""What the driver sends each cycle: safe commands from the loop's targets. Pure: no clock, no I/O.
+
+One :meth:`step` per robot datagram, with the arrival time, the measured
+position and the newest target handed in. Phases::
+
+    HOLD ──fresh valid target, enabled──► RAMP_IN ──ramp done──► STREAM
+      ▲  ◄──stale / refused / hold──────────┴───────────────────────┘
+      │                                      │ disabled (deactivate)
+      └────────────ramp done──── RAMP_OUT ◄──┘
+
+* **HOLD**: the measured position latched on entry, zero speed. This is the
+  output before the first valid target, after a new session or motion start,
+  when targets go stale (none fresh for ``stale_after_s``), when the loop asks
+  for ``hold``, and when a target or a command is refused. A moving reference
+  is never replayed.
+* **RAMP_IN**: a smoothstep blend from the held position to the (moving) target;
+  its duration is at least ``ramp_s`` and long enough that the blend uses at
+  most half of each axis's speed limit.
+* **STREAM**: the newest target, with its speed feed-forward if enabled.
+* **RAMP_OUT**: on deactivation, the last commanded velocity decays linearly
+  to zero at the acceleration limit, then HOLD at the end point.
+
+Checks, each refusing the target (nothing of it is sent; HOLD instead):
+finite values, the loop's ``UNREACHABLE`` verdict, position limits with
+margin, feed-forward speed, and speed and acceleration of the target stream
+against the previous accepted targets (by their stamps). Every non-HOLD
+command is then guarded once more before it leaves: position limits and the
+step from the previous command against speed × elapsed time × ``guard_slack``
+(the slack absorbs a loop at the robot's rate being sampled with jitter: up to
+two target steps can fall into one robot cycle).
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from enum import IntEnum
+from itertools import repeat
+from operator import add, le, mul, sub
+
+from drivers.abb_egm.limits import (
+    AXES,
+    JointLimits,
+    PoseLimits,
+    check_finite,
+    check_joint_position,
+    check_joint_rate,
+)
+from drivers.abb_egm.quat import quat_angle, quat_conj, quat_exp, quat_log, quat_mul
+from hilmsg.errors import ConfigError, LimitViolation, SafetyError
+
+Vector = tuple[float, ...]
+
+
+class Phase(IntEnum):
+    HOLD = 0
+    RAMP_IN = 1
+    STREAM = 2
+    RAMP_OUT = 3
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """A target in the streamer's space, SI.
+
+    Joint mode: ``x`` = (A1..A6 rad, track m), ``xd`` = their speeds.
+    Pose mode: ``x`` = (x, y, z m, qw, qx, qy, qz, track m), ``xd`` = (v m/s, ω rad/s, track m/s).
+    """
+
+    x: Vector
+    xd: Vector | None
+    stamp_ns: int  # the time the target is meant for, loop clock
+    rx_ns: int  # arrival at the driver, driver clock
+    seq: int
+    hold: bool = False
+    reachable: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    x: Vector
+    xd: Vector | None  # speed reference to send (None: no feed-forward)
+    phase: Phase
+    reason: str  # why the driver holds or ramps out ("" while streaming)
+
+
+@dataclass(frozen=True)
+class StreamerConfig:
+    cycle_s: float = 0.004  # the robot's nominal cycle (k × 4 ms)
+    stale_after_s: float = 0.02  # no fresh target for this long → HOLD (5 cycles)
+    ramp_s: float = 0.5
+    speed_feedforward: bool = True
+    guard_slack: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not 0.001 <= self.cycle_s <= 0.5:
+            raise ConfigError(f"cycle_s = {self.cycle_s}: not an EGM cycle (4 ms × k)")
+        if self.stale_after_s < self.cycle_s:
+            raise ConfigError("stale_after_s must be at least one robot cycle")
+        if self.ramp_s < 0 or self.guard_slack < 1:
+            raise ConfigError("ramp_s >= 0 and guard_slack >= 1 required")
+
+
+def smoothstep(tau: float) -> float:
+    if tau <= 0.0:
+        return 0.0
+    if tau >= 1.0:
+        return 1.0
+    return tau * tau * (3.0 - 2.0 * tau)
+
+
+class _Streamer(ABC):
+    """The phase machine, shared by joint and pose mode; the space supplies the geometry."""
+
+    def __init__(self, config: StreamerConfig) -> None:
+        self.config = config
+        self._stale_ns = int(config.stale_after_s * 1e9)
+        self.phase = Phase.HOLD
+        self._hold: Vector | None = None
+        self._epoch_ns = -(2**62)
+        self._checked: tuple[int, int] | None = None
+        self._current: Setpoint | None = None
+        self._refusal = ""
+        self._history: list[Setpoint] = []  # last accepted targets (stream checks)
+        self._last: tuple[Vector, int] | None = None  # last command sent and its time
+        self._prev: tuple[Vector, int] | None = None
+        self._ramp_from: Vector = ()
+        self._ramp_t0 = 0
+        self._ramp_T = 0.0
+        self._out_rate: Vector = ()
+        # Counters for health and tests.
+        self.refused = 0
+        self.guard_trips = 0
+        self.stale_holds = 0
+        self.last_refusal = ""
+
+    # --- public ------------------------------------------------------------------------------
+    def reset(self, measured: Vector, now_ns: int) -> None:
+        """New session or motion start: HOLD at ``measured``; older targets are ignored."""
+        self._enter_hold(measured)
+        self._epoch_ns = now_ns
+        self._current = None
+        self._checked = None
+        self._refusal = ""
+        self._history.clear()
+        self._last = None
+        self._prev = None
+
+    def step(
+        self, now_ns: int, measured: Vector, target: Setpoint | None, enabled: bool
+    ) -> Command:
+        if self._hold is None:
+            self.reset(measured, now_ns)
+        self._take(target)
+        cur = self._current
+        if self._refusal:
+            why = f"refused: {self._refusal}"
+        elif cur is None:
+            why = "no target"
+        elif now_ns - cur.rx_ns > self._stale_ns:
+            why = "stale target"
+        elif cur.hold:
+            why = "hold requested"
+        else:
+            why = ""
+
+        if not enabled:
+            if self.phase in (Phase.RAMP_IN, Phase.STREAM):
+                self._start_ramp_out(now_ns)
+        elif why:
+            if self.phase in (Phase.RAMP_IN, Phase.STREAM, Phase.RAMP_OUT):
+                if why == "stale target":
+                    self.stale_holds += 1
+                self._enter_hold(measured)
+        elif self.phase in (Phase.HOLD, Phase.RAMP_OUT):
+            assert cur is not None
+            start = self._hold if self.phase is Phase.HOLD else self._last_x(measured)
+            assert start is not None
+            self._ramp_from = start
+            self._ramp_t0 = now_ns
+            self._ramp_T = max(self.config.ramp_s, self._ramp_in_time(start, cur.x))
+            self.phase = Phase.RAMP_IN
+
+        cmd = self._command(now_ns, cur, "inactive" if not enabled else why)
+        if cmd.phase is not Phase.HOLD:
+            try:
+                self._guard(cmd, now_ns)
+            except SafetyError as exc:
+                self.guard_trips += 1
+                self.last_refusal = f"guard: {exc}"
+                self._enter_hold(measured)
+                cmd = self._hold_command(f"guard: {exc}")
+        self._prev, self._last = self._last, (cmd.x, now_ns)
+        return cmd
+
+    # --- internals ---------------------------------------------------------------------------
+    def _take(self, target: Setpoint | None) -> None:
+        if target is None or target.rx_ns < self._epoch_ns:
+            return
+        key = (target.seq, target.rx_ns)
+        if key == self._checked:
+            return
+        self._checked = key
+        try:
+            if not target.hold:
+                if not target.reachable:
+                    raise SafetyError("the loop marked the target unreachable")
+                target = self._validate(target, self._history, self._last)
+        except SafetyError as exc:
+            self.refused += 1
+            self._refusal = str(exc)
+            self.last_refusal = self._refusal
+            self._current = None
+            self._history.clear()
+            return
+        self._refusal = ""
+        self._current = target
+        if target.hold:
+            self._history.clear()
+        else:
+            self._history = [*self._history[-1:], target]
+
+    def _enter_hold(self, measured: Vector) -> None:
+        self.phase = Phase.HOLD
+        self._hold = self._clamp_hold(measured)
+
+    def _last_x(self, measured: Vector) -> Vector:
+        return self._last[0] if self._last is not None else self._clamp_hold(measured)
+
+    def _start_ramp_out(self, now_ns: int) -> None:
+        rate = self._zero_rate()
+        if self._last is not None and self._prev is not None:
+            dt = (self._last[1] - self._prev[1]) * 1e-9
+            if dt > 0:
+                rate = self._clamp_rate(self._rate(self._prev[0], self._last[0], dt))
+        start = self._last[0] if self._last is not None else self._hold
+        assert start is not None
+        self._ramp_from = start
+        self._out_rate = rate
+        self._ramp_t0 = now_ns
+        self._ramp_T = max(self.config.cycle_s, self._ramp_out_time(rate))
+        self.phase = Phase.RAMP_OUT
+
+    def _hold_command(self, reason: str) -> Command:
+        assert self._hold is not None
+        xd = self._zero_rate() if self.config.speed_feedforward else None
+        return Command(self._hold, xd, Phase.HOLD, reason)
+
+    def _command(self, now_ns: int, cur: Setpoint | None, why: str) -> Command:
+        ff = self.config.speed_feedforward
+        if self.phase is Phase.HOLD:
+            return self._hold_command(why)
+        tau = (now_ns - self._ramp_t0) * 1e-9 / self._ramp_T if self._ramp_T > 0 else 1.0
+        if self.phase is Phase.RAMP_OUT:
+            tau = min(1.0, tau)
+            dist = self._ramp_T * (tau - 0.5 * tau * tau)
+            x = self._advance(self._ramp_from, self._out_rate, dist)
+            if tau >= 1.0:
+                self.phase = Phase.HOLD
+                self._hold = x
+                return self._hold_command(why)
+            xd = self._scale(self._out_rate, 1.0 - tau) if ff else None
+            return Command(x, xd, Phase.RAMP_OUT, why)
+        assert cur is not None
+        target_xd = cur.xd if (ff and cur.xd is not None) else None
+        if self.phase is Phase.RAMP_IN:
+            s = smoothstep(tau)
+            if tau >= 1.0:
+                self.phase = Phase.STREAM
+            else:
+                x = self._blend(self._ramp_from, cur.x, s)
+                xd = self._scale(target_xd, s) if target_xd is not None else None
+                if ff and xd is None:
+                    xd = self._zero_rate()
+                return Command(x, xd, Phase.RAMP_IN, "ramp in")
+        if ff and target_xd is None:
+            target_xd = self._zero_rate()
+        return Command(cur.x, target_xd, Phase.STREAM, "")
+
+    def _guard(self, cmd: Command, now_ns: int) -> None:
+        # A ramp in may start from a measured position inside the margin band; a
+        # streamed command may not.
+        self._guard_position(cmd.x, strict=cmd.phase is Phase.STREAM)
+        if self._last is not None:
+            dt = (now_ns - self._last[1]) * 1e-9
+            dt = min(max(dt, self.config.cycle_s), 4 * self.config.cycle_s)
+            self._guard_step(self._last[0], cmd.x, dt * self.config.guard_slack)
+
+    # --- the space ---------------------------------------------------------------------------
+    @abstractmethod
+    def _validate(
+        self, sp: Setpoint, history: list[Setpoint], last: tuple[Vector, int] | None
+    ) -> Setpoint: ...
+    @abstractmethod
+    def _clamp_hold(self, measured: Vector) -> Vector: ...
+    @abstractmethod
+    def _blend(self, a: Vector, b: Vector, s: float) -> Vector: ...
+    @abstractmethod
+    def _rate(self, a: Vector, b: Vector, dt: float) -> Vector: ...
+    @abstractmethod
+    def _clamp_rate(self, rate: Vector) -> Vector: ...
+    @abstractmethod
+    def _advance(self, x: Vector, rate: Vector, dist_s: float) -> Vector: ...
+    @abstractmethod
+    def _ramp_in_time(self, a: Vector, b: Vector) -> float: ...
+    @abstractmethod
+    def _ramp_out_time(self, rate: Vector) -> float: ...
+    @abstractmethod
+    def _guard_position(self, x: Vector, strict: bool) -> None: ...
+    @abstractmethod
+    def _guard_step(self, a: Vector, b: Vector, dt: float) -> None: ...
+    @abstractmethod
+    def _zero_rate(self) -> Vector: ...
+
+    @staticmethod
+    def _scale(rate: Vector, s: float) -> Vector:
+        return tuple(v * s for v in rate)
+
+
+# --- joint mode -------------------------------------------------------------------------------
+
+
+# map() with the operator module keeps these loops in C: they run once or twice per cycle.
+
+
+def _inside(x: Vector, lo: Vector, hi: Vector) -> bool:
+    """Every lo[i] <= x[i] <= hi[i] (False for NaN)."""
+    return all(map(le, lo, x)) and all(map(le, x, hi))
+
+
+def _within(rate: Vector, limit: Vector) -> bool:
+    """Every |rate[i]| <= limit[i] (False for NaN)."""
+    return all(map(le, map(abs, rate), limit))
+
+
+class JointStreamer(_Streamer):
+    """Joint mode: seven axes, A1..A6 (rad) and the track (m)."""
+
+    def __init__(self, limits: JointLimits | None = None, config: StreamerConfig | None = None):
+        super().__init__(config or StreamerConfig())
+        self.limits = limits or JointLimits()
+        self._lo = self.limits.lower
+        self._hi = self.limits.upper
+        self._hard_lo = self.limits.hard_lower
+        self._hard_hi = self.limits.hard_upper
+        self._speed = self.limits.speed
+        self._accel = self.limits.accel
+        self._speed_tol = tuple(v * (1.0 + self.limits.speed_tolerance) for v in self._speed)
+        self._accel_tol = tuple(a * (1.0 + self.limits.accel_tolerance) for a in self._accel)
+
+    def _validate(
+        self, sp: Setpoint, history: list[Setpoint], last: tuple[Vector, int] | None
+    ) -> Setpoint:
+        # One fused pass per check on the hot path; the check_* helpers name the violation.
+        x = sp.x
+        if len(x) != AXES or not _inside(x, self._lo, self._hi):
+            check_joint_position(x, self._lo, self._hi)
+        if sp.xd is not None:
+            if len(sp.xd) != AXES:
+                raise SafetyError(f"speed feed-forward: {len(sp.xd)} axes, expected {AXES}")
+            if not _within(sp.xd, self._speed):
+                check_joint_rate(sp.xd, self._speed, "speed feed-forward", "/s")
+        if history:
+            prev = history[-1]
+            dt = (sp.stamp_ns - prev.stamp_ns) * 1e-9
+            if dt > 0:
+                v = self._rate(prev.x, x, dt)
+                if not _within(v, self._speed_tol):
+                    check_joint_rate(v, self._speed_tol, "target speed", "/s")
+                if len(history) == 2:
+                    pp = history[-2]
+                    dt0 = (prev.stamp_ns - pp.stamp_ns) * 1e-9
+                    if dt0 > 0:
+                        v0 = self._rate(pp.x, prev.x, dt0)
+                        a = self._rate(v0, v, 0.5 * (dt + dt0))
+                        if not _within(a, self._accel_tol):
+                            check_joint_rate(a, self._accel_tol, "target acceleration", "/s²")
+        return sp
+
+    def _clamp_hold(self, measured: Vector) -> Vector:
+        if len(measured) != AXES:
+            raise SafetyError(f"measured position: {len(measured)} axes, expected {AXES}")
+        check_finite(measured, "measured position")
+        return tuple(
+            min(max(v, lo), hi)
+            for v, lo, hi in zip(measured, self._hard_lo, self._hard_hi, strict=True)
+        )
+
+    def _blend(self, a: Vector, b: Vector, s: float) -> Vector:
+        return tuple(map(add, a, map(mul, map(sub, b, a), repeat(s))))
+
+    def _rate(self, a: Vector, b: Vector, dt: float) -> Vector:
+        return tuple(map(mul, map(sub, b, a), repeat(1.0 / dt)))
+
+    def _clamp_rate(self, rate: Vector) -> Vector:
+        return tuple(min(max(v, -m), m) for v, m in zip(rate, self._speed, strict=True))
+
+    def _advance(self, x: Vector, rate: Vector, dist_s: float) -> Vector:
+        moved = (v + r * dist_s for v, r in zip(x, rate, strict=True))
+        return tuple(
+            min(max(v, lo), hi) for v, lo, hi in zip(moved, self._lo, self._hi, strict=True)
+        )
+
+    def _ramp_in_time(self, a: Vector, b: Vector) -> float:
+        # smoothstep's peak slope is 1.5/T: keep it within half of each axis's speed.
+        return max(3.0 * abs(y - x) / v for x, y, v in zip(a, b, self._speed, strict=True))
+
+    def _ramp_out_time(self, rate: Vector) -> float:
+        return max(abs(r) / a for r, a in zip(rate, self._accel, strict=True))
+
+    def _guard_position(self, x: Vector, strict: bool) -> None:
+        lo, hi = (self._lo, self._hi) if strict else (self._hard_lo, self._hard_hi)
+        if len(x) != AXES or not _inside(x, lo, hi):
+            check_joint_position(x, lo, hi, "command")
+
+    def _guard_step(self, a: Vector, b: Vector, dt: float) -> None:
+        rate = self._rate(a, b, dt)
+        if not _within(rate, self._speed):
+            check_joint_rate(rate, self._speed, "command step speed", "/s")
+
+    def _zero_rate(self) -> Vector:
+        return (0.0,) * AXES
+
+
+# --- pose mode --------------------------------------------------------------------------------
+
+
+class PoseStreamer(_Streamer):
+    """Pose mode: tool position (m) and orientation in the robot base frame R, plus the track.
+
+    A quaternion's sign is made continuous with the previous command (q and −q
+    are one rotation): a sign flip in the targets never reaches the robot as a
+    jump.
+    """
+
+    def __init__(
+        self,
+        limits: PoseLimits | None = None,
+        joint_limits: JointLimits | None = None,
+        config: StreamerConfig | None = None,
+    ) -> None:
+        super().__init__(config or StreamerConfig())
+        self.limits = limits or PoseLimits()
+        jl = joint_limits or JointLimits()
+        m = self.limits.margin_m
+        self._lo = tuple(v + m for v in self.limits.p_min_m)
+        self._hi = tuple(v - m for v in self.limits.p_max_m)
+        self._track = (jl.track_min_m + jl.track_margin_m, jl.track_max_m - jl.track_margin_m)
+        self._track_speed = jl.track_speed_mps
+        self._track_accel = jl.track_accel_mps2
+
+    def _check_pose(self, x: Vector, what: str) -> None:
+        if len(x) != 8:
+            raise SafetyError(f"{what}: {len(x)} values, expected 8 (p, quaternion, track)")
+        check_finite(x, what)
+        for i in range(3):
+            if not self._lo[i] <= x[i] <= self._hi[i]:
+                limit = self._lo[i] if x[i] < self._lo[i] else self._hi[i]
+                raise LimitViolation(f"{what} p_RH.{'xyz'[i]}", x[i], limit, "m")
+        if not self._track[0] <= x[7] <= self._track[1]:
+            limit = self._track[0] if x[7] < self._track[0] else self._track[1]
+            raise LimitViolation(f"{what} track", x[7], limit, "m")
+
+    def _validate(
+        self, sp: Setpoint, history: list[Setpoint], last: tuple[Vector, int] | None
+    ) -> Setpoint:
+        self._check_pose(sp.x, "target")
+        q = sp.x[3:7]
+        norm = math.sqrt(sum(v * v for v in q))
+        if abs(norm - 1.0) > self.limits.quat_norm_tolerance:
+            raise SafetyError(f"target quaternion norm {norm:.6g} is not 1")
+        q = tuple(v / norm for v in q)
+        ref = last[0][3:7] if last is not None else (history[-1].x[3:7] if history else None)
+        if ref is not None and sum(a * b for a, b in zip(q, ref, strict=True)) < 0:
+            q = tuple(-v for v in q)
+        x = (*sp.x[:3], *q, sp.x[7])
+        if sp.xd is not None:
+            if len(sp.xd) != 7:
+                raise SafetyError(f"speed feed-forward: {len(sp.xd)} values, expected 7")
+            check_finite(sp.xd, "speed feed-forward")
+            self._check_speeds(sp.xd, 1.0, "speed feed-forward")
+        if history:
+            prev = history[-1]
+            dt = (sp.stamp_ns - prev.stamp_ns) * 1e-9
+            if dt > 0:
+                v = self._rate(prev.x, x, dt)
+                self._check_speeds(v, 1.0 + self.limits.speed_tolerance, "target speed")
+                if len(history) == 2:
+                    pp = history[-2]
+                    dt0 = (prev.stamp_ns - pp.stamp_ns) * 1e-9
+                    if dt0 > 0:
+                        v0 = self._rate(pp.x, prev.x, dt0)
+                        acc = math.dist(v[:3], v0[:3]) / (0.5 * (dt + dt0))
+                        limit = self.limits.accel_mps2 * (1.0 + self.limits.accel_tolerance)
+                        if acc > limit:
+                            raise LimitViolation("target acceleration", acc, limit, "m/s²")
+        return Setpoint(x, sp.xd, sp.stamp_ns, sp.rx_ns, sp.seq, sp.hold, sp.reachable)
+
+    def _check_speeds(self, rate: Vector, factor: float, what: str) -> None:
+        lin = math.sqrt(rate[0] ** 2 + rate[1] ** 2 + rate[2] ** 2)
+        ang = math.sqrt(rate[3] ** 2 + rate[4] ** 2 + rate[5] ** 2)
+        if lin > self.limits.speed_mps * factor:
+            raise LimitViolation(f"{what} linear", lin, self.limits.speed_mps * factor, "m/s")
+        if ang > self.limits.angular_speed_rad_s * factor:
+            raise LimitViolation(
+                f"{what} angular", ang, self.limits.angular_speed_rad_s * factor, "rad/s"
+            )
+        if abs(rate[6]) > self._track_speed * factor:
+            raise LimitViolation(f"{what} track", abs(rate[6]), self._track_speed * factor, "m/s")
+
+    def _clamp_hold(self, measured: Vector) -> Vector:
+        if len(measured) != 8:
+            raise SafetyError(f"measured pose: {len(measured)} values, expected 8")
+        check_finite(measured, "measured pose")
+        q = measured[3:7]
+        norm = math.sqrt(sum(v * v for v in q)) or 1.0
+        return (*measured[:3], *(v / norm for v in q), measured[7])
+
+    def _blend(self, a: Vector, b: Vector, s: float) -> Vector:
+        p = tuple(x + s * (y - x) for x, y in zip(a[:3], b[:3], strict=True))
+        qa = a[3:7]
+        rel = quat_log(quat_mul(quat_conj(qa), b[3:7]))
+        q = quat_mul(qa, quat_exp(tuple(s * v for v in rel)))
+        if sum(x * y for x, y in zip(q, qa, strict=True)) < 0:
+            q = (-q[0], -q[1], -q[2], -q[3])
+        return (*p, *q, a[7] + s * (b[7] - a[7]))
+
+    def _rate(self, a: Vector, b: Vector, dt: float) -> Vector:
+        v = tuple((y - x) / dt for x, y in zip(a[:3], b[:3], strict=True))
+        # Angular velocity in R: log(q_b · q_a⁻¹) / dt.
+        w = quat_log(quat_mul(b[3:7], quat_conj(a[3:7])))
+        return (*v, *(c / dt for c in w), (b[7] - a[7]) / dt)
+
+    def _clamp_rate(self, rate: Vector) -> Vector:
+        lin = math.sqrt(sum(v * v for v in rate[:3]))
+        ang = math.sqrt(sum(v * v for v in rate[3:6]))
+        kl = min(1.0, self.limits.speed_mps / lin) if lin > 0 else 1.0
+        ka = min(1.0, self.limits.angular_speed_rad_s / ang) if ang > 0 else 1.0
+        vt = min(max(rate[6], -self._track_speed), self._track_speed)
+        return (*(v * kl for v in rate[:3]), *(v * ka for v in rate[3:6]), vt)
+
+    def _advance(self, x: Vector, rate: Vector, dist_s: float) -> Vector:
+        p = tuple(
+            min(max(v + r * dist_s, lo), hi)
+            for v, r, lo, hi in zip(x[:3], rate[:3], self._lo, self._hi, strict=True)
+        )
+        q = quat_mul(quat_exp(tuple(r * dist_s for r in rate[3:6])), x[3:7])
+        t = min(max(x[7] + rate[6] * dist_s, self._track[0]), self._track[1])
+        return (*p, *q, t)
+
+    def _ramp_in_time(self, a: Vector, b: Vector) -> float:
+        lin = math.dist(a[:3], b[:3]) / self.limits.speed_mps
+        ang = quat_angle(a[3:7], b[3:7]) / self.limits.angular_speed_rad_s
+        track = abs(b[7] - a[7]) / self._track_speed
+        return 3.0 * max(lin, ang, track)
+
+    def _ramp_out_time(self, rate: Vector) -> float:
+        lin = math.sqrt(sum(v * v for v in rate[:3]))
+        return max(lin / self.limits.accel_mps2, abs(rate[6]) / self._track_accel)
+
+    def _guard_position(self, x: Vector, strict: bool) -> None:
+        self._check_pose(x, "command")
+
+    def _guard_step(self, a: Vector, b: Vector, dt: float) -> None:
+        self._check_speeds(self._rate(a, b, dt), 1.0, "command step speed")
+
+    def _zero_rate(self) -> Vector:
+        return (0.0,) * 7

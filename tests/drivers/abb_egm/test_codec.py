@@ -1,0 +1,226 @@
+"""The EGM codec: round trips, refusal of malformed input, units."""
+
+import contextlib
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.abb_egm import schema
+from drivers.abb_egm.codec import Axes, EgmCodec, Pose, RobotDatagram
+from drivers.abb_egm.schema import Profile
+from hilmsg.errors import DecodeError, SafetyError
+from hilmsg.robot import MciState, MotorState, RapidState
+from tests.drivers.abb_egm.samples import ROBOT_KW, robot_datagram
+
+codec = EgmCodec()
+angle = st.floats(-6.0, 6.0, allow_nan=False)
+six = st.tuples(angle, angle, angle, angle, angle, angle)
+track = st.floats(-5.0, 25.0, allow_nan=False)
+speed = st.floats(-3.0, 3.0, allow_nan=False)
+
+
+@given(seqno=st.integers(0, 2**32 - 1), tm=st.integers(0, 2**32 - 1), q=six, t=track,
+       qd=st.one_of(st.none(), st.tuples(*[speed] * 6)))  # fmt: skip
+def test_sensor_joint_round_trip(seqno, tm, q, t, qd):
+    data = codec.encode_sensor_joints(seqno, tm, q, (t,), qd, None if qd is None else (0.1,))
+    back = codec.decode_sensor(data)
+    assert (back.seqno, back.tm_ms, back.mtype) == (seqno, tm, schema.MSGTYPE_CORRECTION)
+    assert back.planned.joints_rad == pytest.approx(q, rel=1e-12, abs=1e-12)
+    assert back.planned.external == pytest.approx((t,), rel=1e-12, abs=1e-12)
+    if qd is None:
+        assert back.speed_joints_rad_s is None
+    else:
+        assert back.speed_joints_rad_s == pytest.approx(qd, rel=1e-12, abs=1e-12)
+
+
+@given(
+    q=six,
+    t=track,
+    seqno=st.integers(0, 2**32 - 1),
+    mci=st.sampled_from(MciState),
+    motor=st.sampled_from(MotorState),
+    rapid=st.sampled_from(RapidState),
+    profile=st.sampled_from(Profile),
+    util=st.floats(0.0, 100.0),
+)
+def test_robot_round_trip_every_profile(q, t, seqno, mci, motor, rapid, profile, util):
+    dg = robot_datagram(seqno)._replace(
+        feedback=Axes(q, (t,), None, (5, 6)), mci=mci, motor=motor, rapid=rapid,
+        utilization_pct=util,
+    )  # fmt: skip
+    back = codec.decode_robot(codec.encode_robot(dg, profile))
+    assert back.seqno == seqno
+    assert (back.mci, back.motor, back.rapid) == (mci, motor, rapid)
+    assert back.feedback.joints_rad == pytest.approx(q, rel=1e-12, abs=1e-12)
+    assert back.feedback.external == pytest.approx((t,), rel=1e-12, abs=1e-12)
+    assert back.old_force_schema == profile.old_force
+    assert back.complete
+
+
+@settings(max_examples=300)
+@given(st.binary(max_size=1200))
+def test_garbage_raises_only_decode_error(data):
+    for decode in (codec.decode_robot, codec.decode_robot_fast, codec.decode_sensor):
+        with contextlib.suppress(DecodeError):
+            decode(data)
+
+
+@given(valid=st.just(codec.encode_robot(robot_datagram())), data=st.data())
+def test_mutated_datagrams_raise_only_decode_error(valid, data):
+    raw = bytearray(valid)
+    for _ in range(data.draw(st.integers(1, 8))):
+        raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(st.integers(0, 255))
+    cut = data.draw(st.integers(1, len(raw)))
+    with contextlib.suppress(DecodeError):
+        codec.decode_robot(bytes(raw[:cut]))
+
+
+def _robot_msg():
+    m = schema.EgmRobot()
+    m.ParseFromString(codec.encode_robot(robot_datagram()))
+    return m
+
+
+def test_missing_required_field_is_refused_with_its_name():
+    m = _robot_msg()
+    m.feedBack.cartesian.pos.ClearField("z")
+    with pytest.raises(DecodeError, match=r"feedBack\.cartesian\.pos\.z"):
+        codec.decode_robot(m.SerializePartialToString())
+    m = _robot_msg()
+    m.motorState.ClearField("state")
+    with pytest.raises(DecodeError, match=r"motorState\.state"):
+        codec.decode_robot_fast(m.SerializePartialToString())
+
+
+def test_unknown_enum_value_counts_as_missing():
+    raw = codec.encode_robot(robot_datagram())
+    bad = raw.replace(bytes.fromhex("2a020803"), bytes.fromhex("2a020809"))  # MCI state 9
+    assert bad != raw
+    with pytest.raises(DecodeError, match="mciState"):
+        codec.decode_robot(bad)
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf, 1e6])
+def test_non_finite_or_absurd_joint_is_refused(value):
+    m = _robot_msg()
+    m.feedBack.joints.joints[2] = value
+    with pytest.raises(DecodeError, match=r"feedBack\.joints"):
+        codec.decode_robot_fast(m.SerializeToString())
+
+
+def test_nan_outside_the_fast_part_is_caught_on_completion():
+    m = _robot_msg()
+    m.planned.joints.joints[0] = math.nan
+    data = m.SerializeToString()
+    fast = codec.decode_robot_fast(data)  # what the reply needs is valid
+    with pytest.raises(DecodeError, match=r"planned\.joints"):
+        codec.complete_robot(data, fast)
+
+
+def test_more_than_six_values_are_refused():
+    m = _robot_msg()
+    m.feedBack.joints.joints.append(1.0)
+    with pytest.raises(DecodeError, match="7 values, at most 6"):
+        codec.decode_robot(m.SerializeToString())
+    m = _robot_msg()
+    m.RAPIDfromRobot.dnum.extend([0.0] * 39)
+    with pytest.raises(DecodeError, match="dnum: 41 values"):
+        codec.decode_robot(m.SerializeToString())
+
+
+def test_quaternion_of_wrong_norm_is_refused_and_others_normalised():
+    m = _robot_msg()
+    m.feedBack.cartesian.orient.u0 = 0.9
+    with pytest.raises(DecodeError, match="norm"):
+        codec.decode_robot(m.SerializeToString())
+    m = _robot_msg()
+    o = m.feedBack.cartesian.orient
+    o.u0, o.u1, o.u2, o.u3 = 0.5005, 0.5, -0.5, 0.5
+    q = codec.decode_robot(m.SerializeToString()).feedback.pose.quat
+    assert math.fsum(v * v for v in q) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_clock_fields_are_range_checked():
+    m = _robot_msg()
+    m.feedBack.time.usec = 1_000_000
+    with pytest.raises(DecodeError, match="usec"):
+        codec.decode_robot(m.SerializeToString())
+
+
+def test_header_seqno_is_required():
+    m = _robot_msg()
+    m.header.ClearField("seqno")
+    with pytest.raises(DecodeError, match="seqno"):
+        codec.decode_robot(m.SerializeToString())
+
+
+def test_size_limits():
+    with pytest.raises(DecodeError, match="empty"):
+        codec.decode_robot(b"")
+    small = EgmCodec(max_datagram_bytes=256)
+    with pytest.raises(DecodeError, match="exceeds 256"):
+        small.decode_robot(codec.encode_robot(robot_datagram()))
+
+
+def test_datagram_over_1024_bytes_is_accepted():
+    """abb_libegm's 1024-byte buffer would truncate this; egm.md: up to ~1054 bytes."""
+    big = robot_datagram()._replace(
+        test_signals=(0.25,) * 6, rapid_dnum=tuple(float(i) for i in range(40))
+    )
+    pose = big.feedback.pose._replace(euler_rad=(0.1, 0.2, 0.3))
+    axes = big.feedback._replace(pose=pose, external=(1.0,) + (0.0,) * 5)
+    data = codec.encode_robot(big._replace(feedback=axes, planned=axes))
+    assert len(data) > 1024
+    back = codec.decode_robot(data)
+    assert len(back.rapid_dnum) == 40 and len(back.feedback.external) == 6
+    assert back.feedback.pose.euler_rad == pytest.approx((0.1, 0.2, 0.3))
+
+
+def test_old_force_schema_is_detected_without_configuration():
+    old = codec.encode_robot(robot_datagram(), Profile.RW_6_10)
+    back = codec.decode_robot(old)
+    assert back.old_force_schema and back.force == (1.0, 2.0, 3.0, 0.0, 0.0, 0.0)
+    assert back.force_active is None
+    fixed = EgmCodec(robot_profile=Profile.RW_6_08)
+    assert fixed.decode_robot(old).force == back.force
+
+
+def test_unknown_fields_are_accepted_and_counted():
+    data = codec.encode_robot(robot_datagram()) + b"\x98\x06\x01" + b"\x7a\x03abc"
+    back = codec.decode_robot(data)
+    assert back.unknown_fields == 2 and back.seqno == 7
+
+
+def test_encoding_refuses_non_finite_values():
+    with pytest.raises(SafetyError, match="non-finite"):
+        codec.encode_sensor_joints(0, 0, (0.0, math.nan, 0.0, 0.0, 0.0, 0.0))
+    with pytest.raises(SafetyError, match="non-finite"):
+        codec.encode_sensor_joints(0, 0, (0.0,) * 6, (math.inf,))
+    with pytest.raises(SafetyError, match="7 values"):
+        codec.encode_sensor_joints(0, 0, (0.0,) * 7)
+    with pytest.raises(SafetyError, match="orientation"):
+        codec.encode_sensor_pose(0, 0, Pose((0.0, 0.0, 0.0), None))
+
+
+def test_units_degrees_and_millimetres_only_on_the_wire():
+    data = codec.encode_sensor_joints(0, 0, (math.pi / 2,) + (0.0,) * 5, (0.5,), (math.pi,) * 6)
+    m = schema.EgmSensor()
+    m.ParseFromString(data)
+    assert m.planned.joints.joints[0] == pytest.approx(90.0)
+    assert m.planned.externalJoints.joints[0] == pytest.approx(500.0)
+    assert m.speedRef.joints.joints[0] == pytest.approx(180.0)
+    rotary = EgmCodec(linear_external=())  # an external axis that turns: degrees
+    m.ParseFromString(rotary.encode_sensor_joints(0, 0, (0.0,) * 6, (math.pi,)))
+    assert m.planned.externalJoints.joints[0] == pytest.approx(180.0)
+
+
+def test_seqno_wraps_modulo_2_32():
+    m = schema.EgmSensor()
+    m.ParseFromString(codec.encode_sensor_joints(2**32 + 3, 2**32 + 5, (0.0,) * 6))
+    assert (m.header.seqno, m.header.tm) == (3, 5)
+
+
+def test_sample_keywords_cover_the_datagram():
+    assert set(ROBOT_KW) <= set(RobotDatagram._fields)
