@@ -82,7 +82,7 @@ from drivers.stewart.safety import (
     as_joints6,
 )
 from drivers.stewart.transport import Address, Transport, UdpTransport
-from hilmsg.bus import Bus, Latest, Publisher
+from hilmsg.bus import Bus, Publisher
 from hilmsg.errors import ConfigError, DecodeError
 from hilmsg.frames import Joints6
 from hilmsg.health import DeviceHealth, HealthState
@@ -212,8 +212,9 @@ class StewartDriverCore:
         self.reason = "waiting for the controller's first feedback"
         self.shutdown = False
         # Inputs
-        self._target: tuple[StewartLegTarget, int, TargetVerdict] | None = None
-        self._prev_target: StewartLegTarget | None = None
+        # (target, arrival, verdict, the target before it): replaced whole, never mutated,
+        # so the bus thread that checks targets and the stream thread need no lock.
+        self._target: _TargetEntry | None = None
         self._fb: FeedbackFrame | None = None
         self._fb_rx_ns = 0
         # Bookkeeping
@@ -246,7 +247,10 @@ class StewartDriverCore:
 
     # ------------------------------------------------------------------ inputs
     def on_target(self, msg: StewartLegTarget, rx_ns: int) -> TargetVerdict:
-        """A new loop target (arrival time on this host's clock). Checked once, here."""
+        """A new loop target (arrival time on this host's clock), checked once, on arrival.
+
+        Called from one thread only (the bus's); the stream thread reads the result.
+        """
         prev = self._target
         if prev is not None and msg.seq == prev[0].seq and msg.stamp_ns == prev[0].stamp_ns:
             return prev[2]  # the same message again
@@ -255,8 +259,7 @@ class StewartDriverCore:
             self.refused_targets += 1
             self.last_refusal = verdict.reason
             self._last_refusal_ns = rx_ns
-        self._prev_target = prev[0] if prev is not None else None
-        self._target = (msg, rx_ns, verdict)
+        self._target = (msg, rx_ns, verdict, prev[0] if prev is not None else None)
         return verdict
 
     def on_datagram(self, data: bytes, rx_ns: int) -> StewartFeedback | None:
@@ -314,7 +317,9 @@ class StewartDriverCore:
             self.stream.seed(lengths)
             self.audit.violations += 1
             self.audit.last_violation = "; ".join(reasons)
-        self.audit.add(seq, word, lengths)
+            self.audit.add(seq, word, lengths)  # what is sent instead
+        else:
+            self.audit.commit()
         frame = self._frame(seq, now_ns, word, lengths)
         data = self.codec.encode_command(frame)
         self._seq = (seq + 1) % SEQ_MODULUS
@@ -374,7 +379,7 @@ class StewartDriverCore:
         t = self._target
         if t is None:
             return None, _ZERO6, _ZERO6, "no target from the loop yet"
-        msg, rx_ns, verdict = t
+        msg, rx_ns, verdict, before = t
         age = (now_ns - rx_ns) * 1e-9
         if age > self.cfg.target_timeout_s:
             return None, _ZERO6, _ZERO6, f"targets stale ({age * 1e3:.0f} ms old)"
@@ -382,18 +387,17 @@ class StewartDriverCore:
             return None, _ZERO6, _ZERO6, f"target refused: {verdict.reason}"
         if msg.command != StewartCommand.ENGAGE:
             return msg.command, _ZERO6, _ZERO6, f"loop asks {msg.command.name}"
-        speeds = self._reference_speed(msg)
+        speeds = self._reference_speed(msg, before)
         h = min(max(age, 0.0), self.cfg.max_extrapolation_s)
         ref = as_joints6([x + v * h for x, v in zip(msg.lengths_m, speeds, strict=True)])
         vref = speeds if age <= self.cfg.max_extrapolation_s else _ZERO6
         return StewartCommand.ENGAGE, ref, vref, "tracking the loop's targets"
 
-    def _reference_speed(self, msg: StewartLegTarget) -> Joints6:
+    def _reference_speed(self, msg: StewartLegTarget, prev: StewartLegTarget | None) -> Joints6:
         """The target's feed-forward speeds; when all are zero while the targets move,
         the speed implied by the last two targets (a loop that sends no feed-forward)."""
         if any(msg.speeds_mps):
             return msg.speeds_mps
-        prev = self._prev_target
         if prev is None or prev.command != StewartCommand.ENGAGE:
             return msg.speeds_mps
         dt = (msg.stamp_ns - prev.stamp_ns) * 1e-9
@@ -608,6 +612,9 @@ class StewartDriverCore:
         )
 
 
+_TargetEntry = tuple[StewartLegTarget, int, TargetVerdict, StewartLegTarget | None]
+
+
 def _finite_or_zero(x: float) -> float:
     return x if math.isfinite(x) else 0.0
 
@@ -639,7 +646,6 @@ class StewartDriver:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.core: StewartDriverCore | None = None
-        self._targets: Latest[StewartLegTarget] | None = None
         self._pub_fb: Publisher[StewartFeedback] | None = None
         self._pub_health: Publisher[DeviceHealth] | None = None
         self.error: BaseException | None = None
@@ -668,7 +674,12 @@ class StewartDriver:
             self._transport = UdpTransport(cfg.controller, cfg.local, cfg.accept_from, self._clock)
         self.core = StewartDriverCore(cfg, codec)
         k = self.keys
-        self._targets = self.bus.latest(k.stewart_leg_targets, StewartLegTarget)
+        core = self.core
+
+        def on_target(msg: StewartLegTarget, rx_ns: int) -> None:
+            core.on_target(msg, rx_ns)  # checked here, on the bus's thread, once
+
+        self.bus.subscribe(k.stewart_leg_targets, StewartLegTarget, on_target)
         self._pub_fb = self.bus.publisher(k.stewart_feedback, StewartFeedback)
         self._pub_health = self.bus.publisher(k.health(cfg.device), DeviceHealth)
         self.bus.declare_alive(k.alive(cfg.process_name))
@@ -764,8 +775,8 @@ class StewartDriver:
             self.realtime_note = f"SCHED_FIFO not permitted ({exc}); gc frozen"
 
     def _loop(self) -> None:
-        core, tr, targets = self.core, self.transport, self._targets
-        assert core is not None and targets is not None
+        core, tr = self.core, self.transport
+        assert core is not None
         pub_fb, pub_health = self._pub_fb, self._pub_health
         assert pub_fb is not None and pub_health is not None
         clock = self._clock
@@ -775,7 +786,6 @@ class StewartDriver:
         fd = tr.fileno()
         deadline = clock() + period
         next_health = clock()
-        last_target: object = None
         shutdown_started: int | None = None
         final_holds = 0
         while not self._stop.is_set():
@@ -791,11 +801,7 @@ class StewartDriver:
                 pass
             self._drain(core, tr, pub_fb)
             now = clock()
-            got = targets.get()
             with self._lock:
-                if got is not None and got is not last_target:
-                    last_target = got
-                    core.on_target(got[0], got[1])
                 data = core.cycle(now)
             tr.send(data)
             with self._lock:

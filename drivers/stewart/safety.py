@@ -335,7 +335,8 @@ class StreamLimits:
         )
 
 
-_AuditState = tuple[int, bool, np.ndarray, "np.ndarray | None"]
+_AuditState = tuple[int, bool, tuple[float, ...], "tuple[float, ...] | None"]
+_ZERO = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 class StreamAudit:
@@ -346,7 +347,7 @@ class StreamAudit:
     row (``g = 1``), ``|Δ²l| ≤ a_max·dt²``. A HOLD or PARK sample means *at
     rest at its lengths*: the next ENGAGE sample may move at most ``a_max·dt²``
     from it. Stale or duplicate sequence numbers are ignored (the controller
-    discards them too).
+    discards them too). Plain Python on six floats: a few µs per sample.
     """
 
     def __init__(self, limits: StreamLimits) -> None:
@@ -356,31 +357,46 @@ class StreamAudit:
         self.last_violation = ""
         # seq, engage, lengths, Δ per period (None: unknown after a gap)
         self._prev: _AuditState | None = None
+        self._pending: tuple[int, list[str], _AuditState | None] | None = None
 
     def reset(self) -> None:
         """Forget the stream (a new session: the sender restarted its sequence)."""
         self._prev = None
 
     def check(self, seq: int, command: StewartCommand, lengths_m: Joints6) -> list[str]:
-        """Reasons this sample breaks a limit (empty when it does not); changes nothing."""
-        return self._evaluate(seq, command, lengths_m)[0]
+        """Reasons this sample breaks a limit (empty when it does not); changes nothing
+        until :meth:`commit` (which records the sample just checked)."""
+        reasons, state = self._evaluate(seq, command, lengths_m)
+        self._pending = (seq, reasons, state)
+        return reasons
+
+    def commit(self) -> None:
+        """Record the sample of the last :meth:`check` as part of the stream."""
+        if self._pending is not None:
+            seq, reasons, state = self._pending
+            self._pending = None
+            self._record(seq, reasons, state)
 
     def add(self, seq: int, command: StewartCommand, lengths_m: Joints6) -> list[str]:
+        """Check and record one sample; returns the reasons it breaks a limit."""
         reasons, state = self._evaluate(seq, command, lengths_m)
+        self._record(seq, reasons, state)
+        return reasons
+
+    def _record(self, seq: int, reasons: list[str], state: _AuditState | None) -> None:
         if state is None:
-            return reasons
+            return
         self.samples += 1
         self._prev = state
         if reasons:
             self.violations += 1
             self.last_violation = f"seq {seq}: " + "; ".join(reasons)
-        return reasons
 
     def _evaluate(
         self, seq: int, command: StewartCommand, lengths_m: Joints6
     ) -> tuple[list[str], _AuditState | None]:
         lim = self.limits
-        lv = np.array(lengths_m, dtype=np.float64)
+        lv = tuple(float(x) for x in lengths_m)
         engage = command == StewartCommand.ENGAGE
         prev = self._prev
         gap = 1
@@ -388,36 +404,37 @@ class StreamAudit:
             gap = (seq - prev[0]) % SEQ_MODULUS
             if gap == 0 or gap >= SEQ_MODULUS // 2:
                 return [], None  # stale or duplicate: not part of the stream
-        zero = np.zeros(6)
         if not engage:
-            return [], (seq, False, lv, zero)
+            return [], (seq, False, lv, _ZERO)
+        if len(lv) != 6 or not all(math.isfinite(x) for x in lv):
+            return ["non-finite length"], (seq, True, lv, _ZERO)
         reasons: list[str] = []
-        if not np.all(np.isfinite(lv)):
-            return ["non-finite length"], (seq, True, lv, zero)
         tol = lim.tol_m
-        for i in np.flatnonzero(lv < lim.lower_m - tol):
-            reasons.append(f"leg {i + 1} length {lv[i]:.6f} m < {lim.lower_m:.6f} m")
-        for i in np.flatnonzero(lv > lim.upper_m + tol):
-            reasons.append(f"leg {i + 1} length {lv[i]:.6f} m > {lim.upper_m:.6f} m")
-        delta: np.ndarray | None = None
+        for i, x in enumerate(lv):
+            if x < lim.lower_m - tol:
+                reasons.append(f"leg {i + 1} length {x:.6f} m < {lim.lower_m:.6f} m")
+            elif x > lim.upper_m + tol:
+                reasons.append(f"leg {i + 1} length {x:.6f} m > {lim.upper_m:.6f} m")
+        delta: tuple[float, ...] | None = None
         if prev is not None:
             _pseq, p_engage, p_l, p_delta = prev
-            delta = lv - p_l
+            delta = tuple(a - b for a, b in zip(lv, p_l, strict=True))
             step_max = gap * lim.speed_max_mps * lim.period_s + tol
-            for i in np.flatnonzero(np.abs(delta) > step_max):
-                reasons.append(
-                    f"leg {i + 1} moved {delta[i] * 1e3:.4f} mm in {gap} period(s) "
-                    f"(speed limit allows {step_max * 1e3:.4f} mm)"
-                )
-            before = p_delta if p_engage else zero
-            if gap == 1 and before is not None:
-                d2 = delta - before
-                d2_max = lim.accel_max_mps2 * lim.period_s**2 + 2.0 * tol
-                for i in np.flatnonzero(np.abs(d2) > d2_max):
+            for i, d in enumerate(delta):
+                if abs(d) > step_max:
                     reasons.append(
-                        f"leg {i + 1} acceleration {d2[i] / lim.period_s**2:.4g} m/s² "
-                        f"beyond ±{lim.accel_max_mps2:.4g} m/s²"
+                        f"leg {i + 1} moved {d * 1e3:.4f} mm in {gap} period(s) "
+                        f"(speed limit allows {step_max * 1e3:.4f} mm)"
                     )
+            before = p_delta if p_engage else _ZERO
+            if gap == 1 and before is not None:
+                d2_max = lim.accel_max_mps2 * lim.period_s**2 + 2.0 * tol
+                for i, (d, b) in enumerate(zip(delta, before, strict=True)):
+                    if abs(d - b) > d2_max:
+                        reasons.append(
+                            f"leg {i + 1} acceleration {(d - b) / lim.period_s**2:.4g} m/s² "
+                            f"beyond ±{lim.accel_max_mps2:.4g} m/s²"
+                        )
             if gap != 1:
                 delta = None  # the speed over the gap says nothing about the last period
         return reasons, (seq, True, lv, delta)

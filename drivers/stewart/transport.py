@@ -20,8 +20,13 @@ Address = tuple[str, int]
 
 
 class Transport(Protocol):
-    rx_foreign: int
-    tx_errors: int
+    @property
+    def rx_foreign(self) -> int:
+        """Datagrams dropped because they came from another address."""
+        ...
+
+    @property
+    def tx_errors(self) -> int: ...
 
     def fileno(self) -> int: ...
     def send(self, data: bytes) -> None: ...

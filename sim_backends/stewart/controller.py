@@ -74,7 +74,7 @@ class ControllerParams:
     noise_m: float = 0.0  # standard deviation of the length measurement noise
     # Audit the received stream against the geometry's limits at this period (None: stroke only).
     audit_period_s: float | None = None
-    latency_window: int = 100_000  # receipt − send-stamp samples kept for the benchmark
+    latency_window: int = 100_000  # accepted commands logged (seq, stamp, receipt)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -145,7 +145,8 @@ class StewartControllerCore:
         self.counters = ControllerCounters()
         self.seq = SequenceTracker()
         self.arrivals = PeriodStats()
-        self.latency_ns: deque[int] = deque(maxlen=self.p.latency_window)
+        # (sequence, sender's timestamp, receipt) of each accepted command, for the benchmark.
+        self.rx_log: deque[tuple[int, int, int]] = deque(maxlen=self.p.latency_window)
         limits = StreamLimits.of(self.p.geometry, self.p.audit_period_s or 1.0, tol_m=1e-8)
         self.audit = StreamAudit(limits)
         self._audit_motion = self.p.audit_period_s is not None
@@ -175,7 +176,7 @@ class StewartControllerCore:
             return None
         self.counters.accepted += 1
         self.arrivals.add(rx_ns)
-        self.latency_ns.append(rx_ns - cmd.stamp_ns)
+        self.rx_log.append((cmd.seq, cmd.stamp_ns, rx_ns))
         self._last_valid_ns = rx_ns
         self._last_cmd = cmd
         self.mode = cmd.mode

@@ -121,7 +121,7 @@ class EmulatorStats:
     last_violation: str
     arrival_rate_hz: float
     arrival_jitter_us_p99: float
-    latency_us: tuple[float, ...]  # receipt − command timestamp, per accepted command
+    latency_us: tuple[float, ...]  # receipt − command timestamp, per accepted command (one host)
 
 
 class StewartEmulator:
@@ -307,8 +307,13 @@ class StewartEmulator:
                 last_violation=self.core.audit.last_violation,
                 arrival_rate_hz=self.core.arrivals.rate_hz,
                 arrival_jitter_us_p99=self.core.arrivals.jitter_us_p99,
-                latency_us=tuple(x / 1e3 for x in self.core.latency_ns),
+                latency_us=tuple((rx - stamp) / 1e3 for _seq, stamp, rx in self.core.rx_log),
             )
+
+    def rx_log(self) -> list[tuple[int, int, int]]:
+        """``(sequence, sender's timestamp ns, receipt ns)`` of the accepted commands."""
+        with self._lock:
+            return list(self.core.rx_log)
 
     def reconfigure_controller(self, **changes: object) -> None:
         """Replace controller parameters in place (tests: e.g. ``watchdog_s``)."""
