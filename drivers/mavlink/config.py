@@ -13,6 +13,7 @@ from typing import Literal
 
 from drivers.mavlink.clock import ClockParams
 from drivers.mavlink.codec import FrameContext
+from drivers.mavlink.transport import parse_connection
 from drivers.mavlink.wire import mavlink
 from hilmsg.errors import ConfigError
 
@@ -112,6 +113,7 @@ class MavlinkConfig:
     max_seq_loss_ratio: float = 0.02  # above, per health period, the device is DEGRADED
 
     def __post_init__(self) -> None:
+        parse_connection(self.connection, self.baud)  # refuses a malformed string here
         for name, value in (("system_id", self.system_id), ("component_id", self.component_id)):
             if not 1 <= value <= 255:
                 raise ConfigError(f"{name} = {value}: MAVLink ids are 1..255")
