@@ -130,7 +130,7 @@ class Trace:
             "tracking_rmse_z_m": float(np.sqrt(np.mean(axis_err[:, 2] ** 2))),
             "max_tilt_deg": float(np.max(tilt)),
             "sync_rmse_m": float(np.sqrt(np.mean(err_deck[window] ** 2))),
-            "sim_time_s": float(t[-1] - t[0] + (t[1] - t[0] if len(t) > 1 else 0.0)),
+            "sim_time_s": round(float(t[-1] - t[0] + (t[1] - t[0] if len(t) > 1 else 0.0)), 9),
             "max_rotor_speed_rad_s": float(
                 np.max(self.cols("rotor1_rad_s", "rotor2_rad_s", "rotor3_rad_s", "rotor4_rad_s"))
             ),
@@ -139,6 +139,13 @@ class Trace:
         if self.diverged:
             out = {k: (v if math.isfinite(v) else float("inf")) for k, v in out.items()}
         return out
+
+
+def warm_up() -> None:
+    """Load (or compile) the numeric kernels, so a timed run measures flight, not JIT."""
+    model = VehicleModel.from_params(PAPER_VEHICLE)
+    x = model.hover_state()
+    model.advance_in_place(x, x[12:16].copy(), np.zeros(3), 1e-3, 1)
 
 
 def simulate(
@@ -210,7 +217,7 @@ def simulate(
             )
         )
         w_cmd[:] = out.rotor_cmd
-        x = model.advance(x, w_cmd, wind, h, opt.physics_substeps)
+        model.advance_in_place(x, w_cmd, wind, h, opt.physics_substeps)
         if not math.isfinite(x[0]) or abs(x[Idx.PZ]) > 1e4:
             break  # diverged: stop and report what was flown
     return Trace(scenario=scenario, data=np.array(rows, dtype=float))

@@ -68,12 +68,16 @@ class Mixer:
         lo = self.speed_min_rad_s * self.speed_min_rad_s
         hi = self.speed_max_rad_s * self.speed_max_rad_s
         s1, s2, s3, s4 = _mul(self.m_inv, u)
-        saturated = not (lo <= s1 <= hi and lo <= s2 <= hi and lo <= s3 <= hi and lo <= s4 <= hi)
-        if saturated:
+        if not (lo <= s1 <= hi and lo <= s2 <= hi and lo <= s3 <= hi and lo <= s4 <= hi):
+            # Round-off of the inverse is not saturation: allow 1e-9 of the range.
+            eps = 1e-9 * hi
+            saturated = not (lo - eps <= min(s1, s2, s3, s4) and max(s1, s2, s3, s4) <= hi + eps)
             s1 = lo if s1 < lo else (hi if s1 > hi else s1)
             s2 = lo if s2 < lo else (hi if s2 > hi else s2)
             s3 = lo if s3 < lo else (hi if s3 > hi else s3)
             s4 = lo if s4 < lo else (hi if s4 > hi else s4)
+        else:
+            saturated = False
         sqrt = math.sqrt
         return (sqrt(s1), sqrt(s2), sqrt(s3), sqrt(s4)), saturated
 

@@ -175,12 +175,24 @@ def rk4_into(
     out: np.ndarray,
 ) -> None:
     """One classical RK4 step of the vehicle with inputs held over the step (ZOH)."""
+    scratch = np.empty((5, x.shape[0]))
+    _rk4(x, volts, wind, pa, wa, motor_dynamics, h, out, scratch)
+
+
+@jit
+def _rk4(
+    x: np.ndarray,
+    volts: np.ndarray,
+    wind: np.ndarray,
+    pa: np.ndarray,
+    wa: np.ndarray,
+    motor_dynamics: bool,
+    h: float,
+    out: np.ndarray,
+    scratch: np.ndarray,
+) -> None:
     n = x.shape[0]
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    tmp = np.empty(n)
+    k1, k2, k3, k4, tmp = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
     derivative_into(x, volts, wind, pa, wa, motor_dynamics, k1)
     for i in range(n):
         tmp[i] = x[i] + 0.5 * h * k1[i]
@@ -197,7 +209,7 @@ def rk4_into(
 
 
 @jit
-def advance(
+def advance_in_place(
     x: np.ndarray,
     w_cmd: np.ndarray,
     wind: np.ndarray,
@@ -206,24 +218,25 @@ def advance(
     motor_dynamics: bool,
     h: float,
     steps: int,
-) -> np.ndarray:
-    """``steps`` RK4 steps of size h for commanded rotor speeds ``w_cmd`` (one control period).
+) -> None:
+    """``steps`` RK4 steps of size h for commanded rotor speeds ``w_cmd``, updating ``x``.
 
-    The ESC recomputes the voltage from the measured rotor speed at every step.
+    One control period of the plant: the ESC recomputes each motor's voltage
+    from the measured rotor speed at every step.
     """
-    cur = x.copy()
-    nxt = np.empty_like(x)
+    n = x.shape[0]
+    scratch = np.empty((5, n))
+    nxt = np.empty(n)
     volts = np.zeros(4)
     if not motor_dynamics:
         for i in range(4):
-            cur[12 + i] = min(max(w_cmd[i], pa[P_WMIN]), pa[P_WMAX])
+            x[12 + i] = min(max(w_cmd[i], pa[P_WMIN]), pa[P_WMAX])
     for _ in range(steps):
         if motor_dynamics:
             for i in range(4):
-                volts[i] = motor_voltage(pa, cur[12 + i], w_cmd[i])
-        rk4_into(cur, volts, wind, pa, wa, motor_dynamics, h, nxt)
-        cur, nxt = nxt, cur
-    return cur
+                volts[i] = motor_voltage(pa, x[12 + i], w_cmd[i])
+        _rk4(x, volts, wind, pa, wa, motor_dynamics, h, nxt, scratch)
+        x[:] = nxt
 
 
 @dataclass(frozen=True)
@@ -285,8 +298,18 @@ class VehicleModel:
         h: float,
         steps: int,
     ) -> np.ndarray:
-        """The state after ``steps`` RK4 steps of size ``h`` s (see :func:`advance`)."""
-        return advance(
+        """The state after ``steps`` RK4 steps of size ``h`` s (a new array)."""
+        y = np.array(x, dtype=float)
+        advance_in_place(
+            y, w_cmd, wind_W, self.packed, self.wing_packed, self.motor_dynamics, h, steps
+        )
+        return y
+
+    def advance_in_place(
+        self, x: np.ndarray, w_cmd: np.ndarray, wind_W: np.ndarray, h: float, steps: int
+    ) -> None:
+        """As :meth:`advance`, updating ``x`` (float64, contiguous) in place."""
+        advance_in_place(
             x, w_cmd, wind_W, self.packed, self.wing_packed, self.motor_dynamics, h, steps
         )
 
