@@ -67,8 +67,10 @@ class IkOptions:
 
     dt_s: float = 0.004  # one EGM cycle at 250 Hz
     max_iterations: int = 8
-    tol_position_m: float = 1e-6
-    tol_rotation_rad: float = 1e-6
+    tol_position_m: float = 1e-10  # iteration stop; Newton converges quadratically (~1 step)
+    tol_rotation_rad: float = 1e-10
+    accept_position_m: float = 1e-6  # REACHABLE when within this (1 µm, 1 µrad)
+    accept_rotation_rad: float = 1e-6
     sigma_threshold: float = 0.05  # ε: σ_min of the weighted Jacobian where damping starts
     damping_max: float = 0.05  # λ_max at σ_min = 0
     track_weight: float = 4.0  # W entry of the track: larger = the arm moves rather than the track
@@ -87,6 +89,8 @@ class IkOptions:
             "dt_s",
             "tol_position_m",
             "tol_rotation_rad",
+            "accept_position_m",
+            "accept_rotation_rad",
             "sigma_threshold",
             "track_weight",
             "clamp_tolerance_m",
@@ -105,6 +109,11 @@ class IkOptions:
             problems.append(f"posture_gain must be <= 1 (per iteration), got {self.posture_gain}")
         if not 1 <= self.max_iterations <= 100:
             problems.append(f"max_iterations must be in 1..100, got {self.max_iterations}")
+        if not (
+            self.accept_position_m >= self.tol_position_m
+            and self.accept_rotation_rad >= self.tol_rotation_rad
+        ):
+            problems.append("the acceptance tolerances must not be tighter than the iteration ones")
         if problems:
             raise ConfigError("IkOptions: " + "; ".join(problems))
 
@@ -400,6 +409,7 @@ class RealTimeIk:
         p_t = target.translation
         lam2 = 1e-12
         ep = er = last_total = math.inf
+        newly_locked = released = False
         it = 0
         for it in range(opts.max_iterations + 1):
             pin.computeJointJacobians(model, data, q)  # forward kinematics included
@@ -413,9 +423,15 @@ class RealTimeIk:
             if it == opts.max_iterations:
                 break
             total = ep + er  # m + rad: a progress measure only
-            if total > 0.9 * last_total:
-                break  # stalled (held by the window or a limit): more iterations will not help
+            if total > 0.9 * last_total and not newly_locked:
+                if released or not np.any(winv < self._winv):
+                    break  # stalled (held by the window or a limit): iterating will not help
+                # Locking is greedy: release every lock once, so that coordinates whose
+                # step now points back inside the window are free again (active-set step).
+                winv = self._winv.copy()
+                released = True
             last_total = total
+            newly_locked = False
             J = pin.getFrameJacobian(model, data, fid, _LOCAL)
             JW = J * winv
             A = JW @ J.T
@@ -442,6 +458,7 @@ class RealTimeIk:
             out = (qn < lo) | (qn > hi)
             if out.any():
                 qn = np.minimum(np.maximum(qn, lo), hi)
+                newly_locked = bool(np.any(winv[out] > 0.0))
                 winv[out] = 0.0  # locked at its bound for the rest of this cycle
             q = qn
         return q, it, ep, er
@@ -505,7 +522,8 @@ class RealTimeIk:
         # Warm start: the previous command extrapolated at its speed (second order at 250 Hz).
         q0 = np.minimum(np.maximum(state.q + state.qd * opts.dt_s, lo), hi)
         q, iters, ep, er = self._solve(q0, target, lo, hi, s_pref)
-        tol_p, tol_r = opts.tol_position_m, opts.tol_rotation_rad
+        # Iterate to the tight tolerance, accept (REACHABLE) within the acceptance one.
+        tol_p, tol_r = opts.accept_position_m, opts.accept_rotation_rad
         converged = ep <= tol_p and er <= tol_r
         reseeded = False
         oracle: ReachCheck | None = None

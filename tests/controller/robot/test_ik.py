@@ -49,12 +49,14 @@ def test_round_trip_10k_random_poses() -> None:
     rng = np.random.default_rng(11)
     n = 10_000
     worst_p = worst_r = 0.0
-    for _ in range(n):
+    tested = 0
+    while tested < n:
         branch = int(rng.integers(0, 8))
         lo, hi = ik._bounds[branch]
         q = rng.uniform(lo + 0.05, hi - 0.05)
         if branch_of(CFG.variant.geometry, q[1:]) != branch:
-            continue  # the bands do not pin the shoulder; skip the other side
+            continue  # the bands do not pin the shoulder; draw again
+        tested += 1
         # One smooth cycle before: speed v, acceleration a' within half the limit.
         v = rng.uniform(-0.3, 0.3, 7) * CFG.speed_max
         acc = rng.uniform(-0.5, 0.5, 7) * CFG.accel_max
