@@ -74,9 +74,14 @@ class RobotPoseTarget(Message):
 
 @dataclass(frozen=True, slots=True)
 class RobotFeedback(Message):
-    """What the robot controller reported in one EgmRobot datagram, in SI units."""
+    """What the robot controller reported in one EgmRobot datagram, in SI units.
+
+    Version 2 adds the driver's side of the cycle: what it sent (after its
+    safety checks), why it holds, and the timing of the link.
+    """
 
     TYPE_ID = 0x0103
+    VERSION = 2
     stamp_ns: int  # gateway clock at arrival of the datagram
     seq: int  # driver's own counter
     robot_seqno: int  # EGM header seqno of the robot (restarts per session)
@@ -94,3 +99,8 @@ class RobotFeedback(Message):
     convergence_met: bool
     utilization_pct: float | None
     streaming: bool  # the driver is sending corrections (not holding)
+    q_sent_rad: Joints6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # the command sent in reply
+    track_sent_m: float = 0.0
+    hold_reason: str = ""  # why the driver holds or ramps ("" while streaming)
+    period_us: float = 0.0  # arrival period of the robot's datagrams (this one − the last)
+    reply_us: float = 0.0  # datagram in → reply out, driver clock

@@ -1,0 +1,212 @@
+"""``hilgw driver egm``: the ABB EGM driver standalone, on the cell's Zenoh bus.
+
+Examples::
+
+    hilgw driver egm                                  # udp 127.0.0.1:6510, controller 127.0.0.1
+    hilgw driver egm --bind GATEWAY_IP --controller ROBOT_IP   # a real cell (see docs/egm)
+    hilgw driver egm --no-bus --status-s 1            # answer and hold; no Zenoh (a dry run)
+    hilgw emulate robot --sensor-port 6510            # the emulated controller, in another shell
+
+The controller's UdpUc device names this host's address and ``--port``. The
+driver answers every datagram from the first one on; it holds the measured
+position until fresh targets arrive on ``hil/<cell>/robot/joint_targets``
+(pose mode: ``pose_targets``), then ramps in. Stops cleanly on Ctrl-C or
+SIGTERM: ramp down, hold, release the socket, close Zenoh.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from types import FrameType
+from typing import Any
+
+from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
+from drivers.abb_egm.limits import JointLimits
+from hilmsg.errors import ConfigError
+
+
+def register_driver(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "egm",
+        help="ABB EGM driver: joint targets on Zenoh → the robot controller over UDP",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = EgmDriverConfig()
+    jl = JointLimits()
+    g = p.add_argument_group("UDP (EGM)")
+    g.add_argument("--bind", default=d.bind_host, help="local address (default %(default)s)")
+    g.add_argument("--port", type=int, default=d.port, help="local UDP port (default %(default)s)")
+    g.add_argument(
+        "--controller",
+        default=d.controller_host,
+        help="the only accepted source address: the robot controller (default %(default)s)",
+    )
+    g.add_argument(
+        "--controller-port",
+        type=int,
+        default=0,
+        help="accept only this source port too (default 0: any)",
+    )
+    g = p.add_argument_group("EGM")
+    g.add_argument("--mode", choices=("joint", "pose"), default=d.mode)
+    g.add_argument("--no-track", action="store_true", help="no track as externalJoints[0]")
+    g.add_argument(
+        "--robotware",
+        choices=("auto", "6.08", "6.10", "7.16"),
+        default=d.robotware,
+        help="schema of the controller's EgmRobot (default: detect per datagram)",
+    )
+    g.add_argument(
+        "--sample-rate", type=int, default=1, help="the controller's \\SampleRate in 4 ms steps"
+    )
+    g.add_argument("--stale-ms", type=float, default=d.stale_after_s * 1e3)
+    g.add_argument("--ramp-s", type=float, default=d.ramp_s)
+    g.add_argument("--no-speed-ff", action="store_true", help="send no speed feed-forward")
+    g.add_argument("--track-min-m", type=float, default=jl.track_min_m)
+    g.add_argument("--track-max-m", type=float, default=jl.track_max_m)
+    g.add_argument("--track-speed-mps", type=float, default=jl.track_speed_mps)
+    g.add_argument("--track-accel-mps2", type=float, default=jl.track_accel_mps2)
+    g = p.add_argument_group("real time")
+    g.add_argument(
+        "--spin-us",
+        type=float,
+        default=0.0,
+        help="busy-wait this long either side of the next expected datagram (default 0)",
+    )
+    g.add_argument(
+        "--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the UDP thread"
+    )
+    g = p.add_argument_group("bus")
+    g.add_argument("--cell", default="lab", help="Zenoh key prefix hil/<cell>/")
+    g.add_argument(
+        "--zenoh-listen",
+        action="append",
+        default=None,
+        help="Zenoh listen endpoint (repeatable; default tcp/127.0.0.1:0)",
+    )
+    g.add_argument("--zenoh-connect", action="append", default=[], help="Zenoh connect endpoint")
+    g.add_argument("--no-bus", action="store_true", help="no Zenoh: answer and hold only")
+    g.add_argument("--process", default="egm", help="liveliness token hil/<cell>/alive/<name>")
+    p.add_argument("--inactive", action="store_true", help="configure only: hold, never stream")
+    p.add_argument("--status-s", type=float, default=0.0, help="print link status every N s")
+    p.add_argument("--duration-s", type=float, default=0.0, help="stop after N s (0: never)")
+    p.add_argument("--log-level", default="INFO")
+
+
+def config_from_args(args: argparse.Namespace) -> EgmDriverConfig:
+    limits = JointLimits(
+        track_min_m=args.track_min_m,
+        track_max_m=args.track_max_m,
+        track_speed_mps=args.track_speed_mps,
+        track_accel_mps2=args.track_accel_mps2,
+    )
+    return EgmDriverConfig(
+        bind_host=args.bind,
+        port=args.port,
+        controller_host=args.controller,
+        controller_port=args.controller_port,
+        mode=args.mode,
+        has_track=not args.no_track,
+        robotware=args.robotware,
+        sample_rate=args.sample_rate,
+        joint_limits=limits,
+        stale_after_s=args.stale_ms * 1e-3,
+        ramp_s=args.ramp_s,
+        speed_feedforward=not args.no_speed_ff,
+        spin_s=args.spin_us * 1e-6,
+        rt_priority=args.rt_priority,
+    )
+
+
+class StopSignal:
+    """Ctrl-C and SIGTERM set one event; the previous handlers come back on restore()."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self._old: dict[int, Any] = {}
+
+    def install(self) -> StopSignal:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, _signum: int, _frame: FrameType | None) -> None:
+        self.event.set()
+
+    def restore(self) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    try:
+        cfg = config_from_args(args)
+    except ConfigError as exc:
+        print(f"hilgw driver egm: {exc}", file=sys.stderr)
+        return 2
+    stop = StopSignal().install()
+    bus: Any = None
+    node: Any = None
+    driver: EgmDriver | None = None
+    try:
+        if args.no_bus:
+            driver = EgmDriver(cfg)
+            driver.configure()
+            if not args.inactive:
+                driver.activate()
+        else:
+            from drivers.abb_egm.node import EgmNode
+            from hilmsg.bus import BusConfig, ZenohBus
+            from hilmsg.keys import Keys
+
+            listen = tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",))
+            bus = ZenohBus(BusConfig(listen=listen, connect=tuple(args.zenoh_connect)))
+            node = EgmNode(bus, cfg, Keys(args.cell), process=args.process)
+            node.start(activate=not args.inactive)
+            driver = node.driver
+        host, port = driver.address
+        print(f"hilgw driver egm: udp {host}:{port}, controller {cfg.controller_host}", flush=True)
+        deadline = time.monotonic() + args.duration_s if args.duration_s > 0 else None
+        period = args.status_s if args.status_s > 0 else 0.5
+        while not stop.event.wait(period):
+            if driver.state.name == "ERROR":
+                print(
+                    f"hilgw driver egm: endpoint failed: {driver.endpoint.error}", file=sys.stderr
+                )
+                return 1
+            if args.status_s > 0:
+                h = driver.health()
+                print(f"{h.state.name:8s} {h.detail} | rx {h.rx_count} tx {h.tx_count} "
+                      f"bad {h.rx_bad} loss {h.loss_ratio:.3%} jitter p99 "
+                      f"{h.period_jitter_us_p99:.0f} us", flush=True)  # fmt: skip
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+        return 0
+    except ConfigError as exc:
+        print(f"hilgw driver egm: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.close()
+        elif driver is not None:
+            driver.close()
+        if bus is not None:
+            bus.close()
+        stop.restore()

@@ -1,0 +1,603 @@
+"""The EGM driver: the project's one lifecycle around the endpoint, the streamer and the codec.
+
+Lifecycle (``hilmsg.lifecycle``):
+
+* ``configure()`` binds the UDP socket and starts the endpoint thread. From the
+  robot's first datagram on, every datagram is answered; while INACTIVE the
+  answer holds the measured position with zero speed (so the robot neither
+  moves nor raises a comm timeout).
+* ``activate()`` lets fresh targets through, after a ramp in.
+* ``deactivate()`` ramps the commanded velocity down to zero and holds; it
+  waits (bounded) for the hold, is idempotent and never raises.
+* ``close()`` deactivates, stops the thread and releases the socket.
+
+Before its first valid target the driver holds; on a missed deadline of the
+application (targets stale for ``stale_after_s``) it holds the measured
+position; it never waits for the application. Targets come from a
+*target source*: any callable returning ``(target, rx_ns)`` or ``None``
+(:meth:`hilmsg.bus.Latest.get` is one), or :meth:`EgmDriver.submit`.
+
+Feedback (:class:`~hilmsg.robot.RobotFeedback`) is kept as the newest value and
+handed to ``on_feedback`` on a separate dispatcher thread (newest first, older
+ones dropped and counted), so a slow consumer never delays a reply.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import statistics
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+from drivers.abb_egm.codec import EgmCodec, Pose, RobotDatagram
+from drivers.abb_egm.endpoint import EgmEndpoint
+from drivers.abb_egm.limits import JointLimits, PoseLimits
+from drivers.abb_egm.schema import Profile
+from drivers.abb_egm.session import Arrival, LinkState
+from drivers.abb_egm.streamer import (
+    Command,
+    JointStreamer,
+    Phase,
+    PoseStreamer,
+    Setpoint,
+    StreamerConfig,
+)
+from hilmsg.errors import ConfigError, DecodeError
+from hilmsg.health import DeviceHealth, HealthState
+from hilmsg.lifecycle import LifecycleState
+from hilmsg.robot import (
+    MciState,
+    MotorState,
+    RobotFeedback,
+    RobotJointTarget,
+    RobotPoseTarget,
+    Verdict,
+)
+
+log = logging.getLogger("hilgw.egm")
+
+JointSource = Callable[[], "tuple[RobotJointTarget, int] | None"]
+PoseSource = Callable[[], "tuple[RobotPoseTarget, int] | None"]
+
+
+@dataclass(frozen=True)
+class EgmDriverConfig:
+    """Everything the driver needs; the cell configuration builds one."""
+
+    bind_host: str = "127.0.0.1"
+    port: int = 6510  # ABB's manual uses 6510 (6511/6512 are common too)
+    controller_host: str = "127.0.0.1"  # the only accepted source address
+    controller_port: int = 0  # 0: any source port of controller_host
+    mode: Literal["joint", "pose"] = "joint"
+    has_track: bool = True  # the track travels as externalJoints[0] (mm on the wire)
+    robotware: Literal["auto", "6.08", "6.10", "7.16"] = "auto"
+    sample_rate: int = 1  # the controller's \\SampleRate in units of 4 ms
+    joint_limits: JointLimits = field(default_factory=JointLimits)
+    pose_limits: PoseLimits = field(default_factory=PoseLimits)
+    stale_after_s: float = 0.02
+    ramp_s: float = 0.5
+    speed_feedforward: bool = True
+    guard_slack: float = 2.0
+    max_datagram_bytes: int = 4096
+    reorder_window: int = 32
+    session_gap_s: float = 0.2
+    offline_after_s: float = 0.5
+    reply_deadline_s: float = 0.001
+    health_period_s: float = 0.5
+    rt_priority: int = 0  # SCHED_FIFO priority of the endpoint thread (0: normal)
+    # Busy-wait this long either side of the next expected datagram (0: sleep in poll). Cuts
+    # the thread's wake-up from the reply latency for up to 2 × spin_s of CPU per cycle.
+    spin_s: float = 0.0
+    # The interpreter's thread switch interval while the driver runs (CPython's 5 ms would
+    # let any busy Python thread delay a reply by 5 ms). None leaves it alone.
+    switch_interval_s: float | None = 0.0005
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("joint", "pose"):
+            raise ConfigError(f"mode {self.mode!r}: 'joint' or 'pose'")
+        if self.robotware not in ("auto", "6.08", "6.10", "7.16"):
+            raise ConfigError(f"robotware {self.robotware!r}: auto, 6.08, 6.10 or 7.16")
+        if not 1 <= self.sample_rate <= 100:
+            raise ConfigError(f"sample_rate {self.sample_rate}: 1..100 (× 4 ms)")
+        if self.offline_after_s <= 0 or self.health_period_s <= 0:
+            raise ConfigError("offline_after_s and health_period_s must be > 0")
+
+    @property
+    def cycle_s(self) -> float:
+        return 0.004 * self.sample_rate
+
+    def streamer_config(self) -> StreamerConfig:
+        return StreamerConfig(
+            cycle_s=self.cycle_s,
+            stale_after_s=max(self.stale_after_s, self.cycle_s),
+            ramp_s=self.ramp_s,
+            speed_feedforward=self.speed_feedforward,
+            guard_slack=self.guard_slack,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class LinkStats:
+    """A snapshot of the link, taken on the endpoint thread."""
+
+    stamp_ns: int
+    session: int
+    motion: int
+    rx_valid: int
+    rx_bad: int
+    rx_foreign: int
+    bad_reasons: dict[str, int]
+    tx_count: int
+    lost: int
+    duplicates: int
+    reordered: int
+    loss_ratio: float
+    period_us_median: float
+    jitter_us_p99: float
+    rate_hz: float
+    reply_us_median: float
+    reply_us_p99: float
+    late_replies: int
+    stale_skipped: int
+    backlog_max: int
+    unknown_field_datagrams: int
+    old_force_datagrams: int
+    largest_datagram: int
+    refused_targets: int
+    guard_trips: int
+    stale_holds: int
+    last_refusal: str
+    feedback_dropped: int
+
+
+class EgmDriver:
+    """ABB EGM sensor-side driver for one robot controller (joint or pose mode)."""
+
+    def __init__(
+        self,
+        config: EgmDriverConfig | None = None,
+        joint_targets: JointSource | None = None,
+        pose_targets: PoseSource | None = None,
+        on_feedback: Callable[[RobotFeedback], None] | None = None,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self.config = cfg = config or EgmDriverConfig()
+        self.clock = clock
+        self._joint_source = joint_targets
+        self._pose_source = pose_targets
+        self._submitted: tuple[RobotJointTarget | RobotPoseTarget, int] | None = None
+        self._on_feedback = on_feedback
+        profile = None if cfg.robotware == "auto" else Profile(cfg.robotware)
+        self.codec = EgmCodec(
+            linear_external=(True,) if cfg.has_track else (),
+            max_datagram_bytes=cfg.max_datagram_bytes,
+            robot_profile=profile,
+        )
+        self.link = LinkState(cfg.reorder_window, cfg.session_gap_s)
+        self.streamer: JointStreamer | PoseStreamer
+        if cfg.mode == "joint":
+            self.streamer = JointStreamer(cfg.joint_limits, cfg.streamer_config())
+        else:
+            self.streamer = PoseStreamer(cfg.pose_limits, cfg.joint_limits, cfg.streamer_config())
+        jl = cfg.joint_limits
+        self._fixed_track = 0.5 * (jl.track_min_m + jl.track_max_m)  # stands in without a track
+        self.endpoint = EgmEndpoint(
+            self,
+            self.codec,
+            self.link,
+            bind_host=cfg.bind_host,
+            port=cfg.port,
+            controller_host=cfg.controller_host,
+            controller_port=cfg.controller_port,
+            reply_deadline_s=cfg.reply_deadline_s,
+            rt_priority=cfg.rt_priority,
+            cycle_s=cfg.cycle_s,
+            spin_s=cfg.spin_s,
+            clock=clock,
+        )
+        self._state = LifecycleState.UNCONFIGURED
+        self._enabled = False
+        self._held = threading.Event()
+        self._setpoint_key: tuple[int, int, int] | None = None
+        self._setpoint: Setpoint | None = None
+        self._cmd: Command | None = None
+        self._seq = 0
+        self._feedback: RobotFeedback | None = None
+        self._feedback_event = threading.Event()
+        self._feedback_made = 0
+        self._feedback_delivered = 0
+        self._dispatcher: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._stats: LinkStats | None = None
+        self._health: DeviceHealth | None = None
+        self._health_seq = 0
+        self._next_health_ns = 0
+        self._prev_counts = (0, 0, 0, 0)  # bad, refused, late replies, lost: for "recent" checks
+        self._old_switch_interval: float | None = None
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    @property
+    def state(self) -> LifecycleState:
+        if self._state in (LifecycleState.INACTIVE, LifecycleState.ACTIVE) and (
+            self.endpoint.error is not None
+        ):
+            return LifecycleState.ERROR
+        return self._state
+
+    def configure(self) -> None:
+        if self._state is not LifecycleState.UNCONFIGURED:
+            raise ConfigError(f"configure() in state {self._state.name}")
+        if self.config.switch_interval_s is not None:
+            self._old_switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._old_switch_interval, self.config.switch_interval_s))
+        self.endpoint.open()
+        self._stop.clear()
+        if self._on_feedback is not None:
+            self._dispatcher = threading.Thread(
+                target=self._dispatch, name="egm-feedback", daemon=True
+            )
+            self._dispatcher.start()
+        self.endpoint.start()
+        self._state = LifecycleState.INACTIVE
+        host, port = self.endpoint.address
+        log.info("EGM driver listening on udp %s:%d (%s mode)", host, port, self.config.mode)
+
+    def activate(self) -> None:
+        if self._state is not LifecycleState.INACTIVE:
+            raise ConfigError(f"activate() in state {self._state.name}")
+        self._enabled = True
+        self._state = LifecycleState.ACTIVE
+
+    def deactivate(self, timeout_s: float | None = None) -> None:
+        """Ramp down and hold. Waits for the hold (bounded); idempotent; never raises."""
+        try:
+            was_enabled = self._enabled
+            self._enabled = False
+            if self._state in (LifecycleState.ACTIVE, LifecycleState.ERROR):
+                self._state = LifecycleState.INACTIVE
+            if not was_enabled or not self.endpoint.running:
+                return
+            self._held.clear()
+            wait = timeout_s if timeout_s is not None else self.config.ramp_s + 2.0
+            deadline = time.monotonic() + wait
+            # The ramp down advances with the robot's datagrams: wait while they come.
+            while not self._held.wait(0.02):
+                if not self.connected:
+                    break
+                if time.monotonic() > deadline:
+                    log.warning("EGM deactivate: no hold confirmed within %.2f s", wait)
+                    break
+        except Exception:  # never raises
+            log.exception("EGM deactivate")
+
+    def close(self) -> None:
+        if self._state is LifecycleState.CLOSED:
+            return
+        self.deactivate()
+        self._stop.set()
+        self._feedback_event.set()
+        self.endpoint.stop()
+        if self._dispatcher is not None:
+            self._dispatcher.join(2.0)
+            self._dispatcher = None
+        if self._old_switch_interval is not None:
+            sys.setswitchinterval(self._old_switch_interval)
+            self._old_switch_interval = None
+        self._state = LifecycleState.CLOSED
+
+    def __enter__(self) -> EgmDriver:
+        if self._state is LifecycleState.UNCONFIGURED:
+            self.configure()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    # --- application API ---------------------------------------------------------------------
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound UDP address (the port the controller's UdpUc device must name)."""
+        return self.endpoint.address
+
+    def submit(self, target: RobotJointTarget | RobotPoseTarget) -> None:
+        """Offer a target directly (instead of a target source). Never blocks."""
+        self._submitted = (target, self.clock())
+
+    @property
+    def feedback(self) -> RobotFeedback | None:
+        """The newest feedback, or None before the first valid robot datagram."""
+        return self._feedback
+
+    @property
+    def connected(self) -> bool:
+        last = self.link.last_rx_ns
+        return last is not None and self.clock() - last < self.config.offline_after_s * 1e9
+
+    @property
+    def phase(self) -> Phase:
+        return self.streamer.phase
+
+    def stats(self) -> LinkStats | None:
+        """The newest link snapshot (refreshed every ``health_period_s`` on the endpoint thread)."""
+        return self._stats
+
+    def health(self) -> DeviceHealth:
+        h = self._health
+        if h is None:
+            return DeviceHealth(
+                self.clock(), 0, "robot", HealthState.OFFLINE, "no datagram yet",
+                0.0, 0.0, 0.0, 0, 0, 0,
+            )  # fmt: skip
+        return h
+
+    # --- endpoint handler (endpoint thread) ----------------------------------------------------
+    def reply(self, dg: RobotDatagram, arrival: Arrival, rx_ns: int) -> bytes | None:
+        measured = self._measured(dg)
+        if arrival.kind == "session" or arrival.motion_start:
+            self.streamer.reset(measured, rx_ns)
+        cmd = self.streamer.step(rx_ns, measured, self._target(), self._enabled)
+        self._cmd = cmd
+        link = self.link
+        seqno = link.next_seqno()
+        tm = link.tm_ms(rx_ns)
+        x, xd = cmd.x, cmd.xd
+        track = self.config.has_track
+        if self.config.mode == "joint":
+            return self.codec.encode_sensor_joints(
+                seqno,
+                tm,
+                x[:6],
+                x[6:7] if track else (),
+                xd[:6] if xd is not None else None,
+                xd[6:7] if (xd is not None and track) else None,
+            )
+        pose = Pose((x[0], x[1], x[2]), (x[3], x[4], x[5], x[6]))
+        return self.codec.encode_sensor_pose(
+            seqno,
+            tm,
+            pose,
+            x[7:8] if track else (),
+            xd[:6] if xd is not None else None,
+            xd[6:7] if (xd is not None and track) else None,
+        )
+
+    def after_reply(self, dg: RobotDatagram, rx_ns: int, tx_ns: int) -> None:
+        cmd = self._cmd
+        assert cmd is not None
+        if cmd.phase is Phase.HOLD:
+            self._held.set()
+        else:
+            self._held.clear()
+        self._publish_feedback(dg, cmd, rx_ns, tx_ns)
+        if rx_ns >= self._next_health_ns:
+            self._refresh_health(rx_ns)
+
+    def idle(self, now_ns: int) -> None:
+        if now_ns >= self._next_health_ns:
+            self._refresh_health(now_ns)
+
+    # --- internals -----------------------------------------------------------------------------
+    def _measured(self, dg: RobotDatagram) -> tuple[float, ...]:
+        fb = dg.feedback
+        if fb is None:
+            raise DecodeError("EgmRobot without feedBack")
+        if self.config.has_track:
+            if not fb.external:
+                raise DecodeError("feedBack without externalJoints: the track is not reported")
+            track = fb.external[0]
+        else:
+            track = self._fixed_track
+        if self.config.mode == "joint":
+            q = fb.joints_rad
+            if q is None or len(q) != 6:
+                n = 0 if q is None else len(q)
+                raise DecodeError(f"feedBack.joints has {n} values, expected 6")
+            return (*q, track)
+        pose = fb.pose
+        if pose is None or pose.quat is None:
+            raise DecodeError("pose mode: feedBack.cartesian without orientation")
+        return (*pose.p_m, *pose.quat, track)
+
+    def _target(self) -> Setpoint | None:
+        got: tuple[RobotJointTarget | RobotPoseTarget, int] | None
+        source = self._joint_source if self.config.mode == "joint" else self._pose_source
+        got = source() if source is not None else None
+        sub = self._submitted
+        if sub is not None and (got is None or sub[1] > got[1]):
+            got = sub
+        if got is None:
+            return None
+        target, rx_ns = got
+        key = (id(target), target.seq, rx_ns)
+        if key == self._setpoint_key:
+            return self._setpoint
+        self._setpoint_key = key
+        self._setpoint = self._to_setpoint(target, rx_ns)
+        return self._setpoint
+
+    def _to_setpoint(self, t: RobotJointTarget | RobotPoseTarget, rx_ns: int) -> Setpoint | None:
+        track = t.track_m if self.config.has_track else self._fixed_track
+        if isinstance(t, RobotJointTarget):
+            if self.config.mode != "joint":
+                return None
+            speed = t.track_speed_mps if self.config.has_track else 0.0
+            return Setpoint(
+                (*t.q_rad, track),
+                (*t.qd_rad_s, speed),
+                t.stamp_ns,
+                rx_ns,
+                t.seq,
+                t.hold,
+                t.verdict is not Verdict.UNREACHABLE,
+            )
+        if self.config.mode != "pose":
+            return None
+        return Setpoint((*t.p_RH_m, *t.q_RH, track), None, t.stamp_ns, rx_ns, t.seq, t.hold)
+
+    def _publish_feedback(self, dg: RobotDatagram, cmd: Command, rx_ns: int, tx_ns: int) -> None:
+        fb = dg.feedback
+        pl = dg.planned
+        assert fb is not None
+        zero6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        q = fb.joints_rad if fb.joints_rad is not None and len(fb.joints_rad) == 6 else None
+        qp = pl.joints_rad if pl is not None and pl.joints_rad and len(pl.joints_rad) == 6 else None
+        pose = fb.pose
+        x = cmd.x
+        if self.config.mode == "joint":
+            q_sent = (x[0], x[1], x[2], x[3], x[4], x[5])
+            track_sent = x[6]
+        else:
+            q_sent = zero6
+            track_sent = x[7]
+        self._seq += 1
+        feedback = RobotFeedback(
+            stamp_ns=rx_ns,
+            seq=self._seq,
+            robot_seqno=dg.seqno,
+            robot_tm_ms=dg.tm_ms,
+            session=self.link.session,
+            q_rad=q if q is not None else zero6,
+            track_m=fb.external[0] if fb.external else 0.0,
+            q_planned_rad=qp if qp is not None else zero6,
+            track_planned_m=pl.external[0] if pl is not None and pl.external else 0.0,
+            p_RF_m=pose.p_m if pose is not None else (0.0, 0.0, 0.0),
+            q_RF=pose.quat if pose is not None and pose.quat else (1.0, 0.0, 0.0, 0.0),
+            motor=dg.motor,
+            mci=dg.mci,
+            rapid=dg.rapid,
+            convergence_met=bool(dg.convergence_met),
+            utilization_pct=dg.utilization_pct,
+            streaming=cmd.phase in (Phase.RAMP_IN, Phase.STREAM) and dg.mci is MciState.RUNNING,
+            q_sent_rad=q_sent,
+            track_sent_m=track_sent if self.config.has_track else 0.0,
+            hold_reason=cmd.reason,
+            period_us=self.link.last_period_ns / 1e3,
+            reply_us=(tx_ns - rx_ns) / 1e3,
+        )
+        self._feedback = feedback
+        self._feedback_made += 1
+        if self._dispatcher is not None:
+            self._feedback_event.set()
+
+    def _dispatch(self) -> None:
+        delivered: RobotFeedback | None = None
+        while not self._stop.is_set():
+            self._feedback_event.wait(0.2)
+            self._feedback_event.clear()
+            fb = self._feedback
+            if fb is None or fb is delivered or self._on_feedback is None:
+                continue
+            delivered = fb
+            self._feedback_delivered += 1
+            try:
+                self._on_feedback(fb)
+            except Exception:
+                log.exception("EGM on_feedback callback raised; feedback continues")
+
+    def _refresh_health(self, now_ns: int) -> None:
+        self._next_health_ns = now_ns + int(self.config.health_period_s * 1e9)
+        link = self.link
+        ep = self.endpoint
+        st = self.streamer
+        period = link.period
+        replies = sorted(ep.reply_ns)
+
+        def pct(values: list[int], q: float) -> float:
+            if not values:
+                return math.nan
+            i = min(len(values) - 1, max(0, math.ceil(q * len(values)) - 1))
+            return values[i] / 1e3
+
+        stats = LinkStats(
+            stamp_ns=now_ns,
+            session=link.session,
+            motion=link.motion,
+            rx_valid=link.rx_valid,
+            rx_bad=link.bad,
+            rx_foreign=link.foreign,
+            bad_reasons=dict(link.bad_reasons),
+            tx_count=ep.tx_count,
+            lost=link.total("lost"),
+            duplicates=link.total("duplicates"),
+            reordered=link.total("reordered"),
+            loss_ratio=link.loss_ratio,
+            period_us_median=period.median_us,
+            jitter_us_p99=period.jitter_us_p99,
+            rate_hz=period.rate_hz,
+            reply_us_median=statistics.median(replies) / 1e3 if replies else math.nan,
+            reply_us_p99=pct(replies, 0.99),
+            late_replies=ep.late_replies,
+            stale_skipped=ep.stale_skipped,
+            backlog_max=link.backlog_max,
+            unknown_field_datagrams=link.unknown_field_datagrams,
+            old_force_datagrams=link.old_force_datagrams,
+            largest_datagram=link.largest_datagram,
+            refused_targets=st.refused,
+            guard_trips=st.guard_trips,
+            stale_holds=st.stale_holds,
+            last_refusal=st.last_refusal,
+            feedback_dropped=max(0, self._feedback_made - self._feedback_delivered)
+            if self._dispatcher is not None
+            else 0,
+        )
+        self._stats = stats
+        counts = (
+            link.bad + link.foreign,
+            st.refused + st.guard_trips,
+            ep.late_replies,
+            stats.lost,
+        )
+        deltas = [a - b for a, b in zip(counts, self._prev_counts, strict=True)]
+        d_bad, d_refused, d_late, d_lost = deltas
+        self._prev_counts = counts
+        state, detail = self._judge(now_ns, stats, d_bad, d_refused, d_late, d_lost)
+        self._health_seq += 1
+        self._health = DeviceHealth(
+            stamp_ns=now_ns,
+            seq=self._health_seq,
+            device="robot",
+            state=state,
+            detail=detail,
+            rx_rate_hz=stats.rate_hz if self.connected else 0.0,
+            period_jitter_us_p99=0.0 if math.isnan(stats.jitter_us_p99) else stats.jitter_us_p99,
+            loss_ratio=stats.loss_ratio,
+            rx_bad=stats.rx_bad + stats.rx_foreign,
+            tx_count=stats.tx_count,
+            rx_count=stats.rx_valid,
+        )
+
+    def _judge(
+        self, now_ns: int, s: LinkStats, d_bad: int, d_refused: int, d_late: int, d_lost: int
+    ) -> tuple[HealthState, str]:
+        link = self.link
+        if link.last_rx_ns is None:
+            return HealthState.OFFLINE, "no datagram from the robot controller yet"
+        silent_s = (now_ns - link.last_rx_ns) * 1e-9
+        if silent_s >= self.config.offline_after_s:
+            return HealthState.OFFLINE, f"robot silent for {silent_s:.2f} s"
+        if link.mci is MciState.ERROR:
+            return HealthState.FAULT, "robot reports MCI ERROR"
+        if link.motor is MotorState.OFF:
+            return HealthState.FAULT, "motors off"
+        if d_refused:
+            return HealthState.FAULT, f"{d_refused} target(s) refused: {s.last_refusal}"
+        problems = []
+        if d_lost:
+            problems.append(f"{d_lost} datagram(s) lost")
+        if d_bad:
+            problems.append(f"{d_bad} datagram(s) refused (malformed or foreign)")
+        if d_late:
+            problems.append(f"{d_late} reply(ies) later than the deadline")
+        if self._enabled and link.mci is not MciState.RUNNING:
+            problems.append(f"active but the robot's motion is {link.mci.name}")
+        if self._enabled and self.streamer.phase is Phase.HOLD:
+            cmd = self._cmd
+            problems.append(f"holding: {cmd.reason if cmd else 'no command yet'}")
+        if problems:
+            return HealthState.DEGRADED, "; ".join(problems)
+        return HealthState.OK, f"session {s.session}, {self.streamer.phase.name.lower()}"

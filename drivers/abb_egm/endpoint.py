@@ -1,0 +1,324 @@
+"""The sensor-side UDP endpoint: its own thread, drains the socket, answers the newest datagram.
+
+The robot controller is the UDP client; this endpoint is the server and
+answers to the source address of each datagram. It never sends before the
+robot's first datagram of a session.
+
+Each wake-up the thread drains every queued datagram (backlogs of 70–80 stale
+packets have been seen on real cells), refuses the foreign, malformed and
+stale ones (each counted by reason, logged at most once a second per reason),
+and replies once, to the newest fresh datagram, with what the handler
+returns. The handler runs on this thread and must not block; it only reads
+state the application leaves for it (a target holder), so a slow application
+never delays a reply. Work that is not needed for the reply (feedback,
+statistics) happens after the ``sendto``.
+
+The reply needs only the header, ``feedBack`` and the states: those are decoded
+and validated first (:meth:`~drivers.abb_egm.codec.EgmCodec.decode_robot_fast`),
+the reply goes out, then the rest of the datagram is validated; a datagram
+that fails there is counted as malformed and never reaches the application.
+
+The seam, in the abb_libegm manner: socket (here) → handler (the driver's
+protocol session) → application API (:class:`~drivers.abb_egm.driver.EgmDriver`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import select
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Protocol
+
+from drivers.abb_egm.codec import EgmCodec, RobotDatagram
+from drivers.abb_egm.session import Arrival, LinkState
+from hilmsg.errors import ConfigError, DecodeError, SafetyError
+
+log = logging.getLogger("hilgw.egm")
+
+RECV_BUFFER = 65536  # far above the ~1054-byte largest EgmRobot: nothing is ever truncated
+
+
+class Handler(Protocol):
+    def reply(self, dg: RobotDatagram, arrival: Arrival, rx_ns: int) -> bytes | None:
+        """The bytes to send for this datagram (None: send nothing). Raise DecodeError or
+        SafetyError to refuse it."""
+
+    def after_reply(self, dg: RobotDatagram, rx_ns: int, tx_ns: int) -> None:
+        """Runs after the reply has left (feedback, statistics)."""
+
+    def idle(self, now_ns: int) -> None:
+        """Runs when no datagram arrived for a poll period (about 50 ms)."""
+
+
+class _RateLimitedLog:
+    def __init__(self, period_s: float = 1.0) -> None:
+        self._period_ns = int(period_s * 1e9)
+        self._last: dict[str, int] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def warn(self, key: str, message: str, now_ns: int) -> None:
+        last = self._last.get(key)
+        if last is not None and now_ns - last < self._period_ns:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return
+        more = self._suppressed.pop(key, 0)
+        self._last[key] = now_ns
+        log.warning("%s%s", message, f" (+{more} more since)" if more else "")
+
+
+class EgmEndpoint:
+    """UDP server for one robot controller.
+
+    ``controller_host`` is the only source address accepted (``controller_port``
+    too, unless 0: the controller picks its source port). Binding and the
+    controller's address are checked at construction; :meth:`open` binds.
+    """
+
+    def __init__(
+        self,
+        handler: Handler,
+        codec: EgmCodec,
+        link: LinkState,
+        bind_host: str = "127.0.0.1",
+        port: int = 6510,
+        controller_host: str = "127.0.0.1",
+        controller_port: int = 0,
+        reply_deadline_s: float = 0.001,
+        rt_priority: int = 0,
+        cycle_s: float = 0.004,
+        spin_s: float = 0.0,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        for name, host in (("bind", bind_host), ("controller", controller_host)):
+            try:
+                socket.inet_aton(host)
+            except OSError as exc:
+                raise ConfigError(f"{name} address {host!r} is not an IPv4 address") from exc
+        if not 0 <= port <= 65535 or not 0 <= controller_port <= 65535:
+            raise ConfigError("ports must be in 0..65535")
+        self.handler = handler
+        self.codec = codec
+        self.link = link
+        self.bind_host = bind_host
+        self.port = port
+        self.controller_host = controller_host
+        self.controller_port = controller_port
+        self.reply_deadline_ns = int(reply_deadline_s * 1e9)
+        self.rt_priority = rt_priority
+        self.cycle_ns = int(cycle_s * 1e9)
+        if not 0.0 <= spin_s <= cycle_s / 2:
+            raise ConfigError(f"spin_s {spin_s}: 0 .. half a cycle")
+        self.spin_ns = int(spin_s * 1e9)
+        self.clock = clock
+        self._sock: socket.socket | None = None
+        self._wake_r, self._wake_w = -1, -1
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._log = _RateLimitedLog()
+        # Reply timing (rx → after sendto), ns, newest last. Read by others as a copy.
+        self.reply_ns: deque[int] = deque(maxlen=4096)
+        self.tx_count = 0
+        self.tx_errors = 0
+        self.late_replies = 0  # replies later than reply_deadline_s
+        self.stale_skipped = 0  # valid datagrams drained but superseded by a newer one
+        self.rt_note = ""
+        self.error: BaseException | None = None
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    def open(self) -> tuple[str, int]:
+        """Bind the socket (non-blocking); returns the bound address."""
+        if self._sock is not None:
+            return self.address
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            sock.bind((self.bind_host, self.port))
+            sock.setblocking(False)
+        except OSError as exc:
+            sock.close()
+            raise ConfigError(f"cannot bind UDP {self.bind_host}:{self.port}: {exc}") from exc
+        self._sock = sock
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
+        return self.address
+
+    @property
+    def address(self) -> tuple[str, int]:
+        if self._sock is None:
+            return (self.bind_host, self.port)
+        host, port = self._sock.getsockname()[:2]
+        return (str(host), int(port))
+
+    def start(self) -> None:
+        if self._sock is None:
+            self.open()
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="egm-endpoint", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop the thread and close the socket. Idempotent."""
+        self._stop.set()
+        if self._wake_w >= 0:
+            with contextlib.suppress(OSError):
+                os.write(self._wake_w, b"x")
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        for fd in (self._wake_r, self._wake_w):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._wake_r = self._wake_w = -1
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # --- the thread --------------------------------------------------------------------------
+    def _set_priority(self) -> None:
+        if self.rt_priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+            self.rt_note = f"SCHED_FIFO {self.rt_priority}"
+        except (OSError, AttributeError) as exc:
+            self.rt_note = f"SCHED_FIFO unavailable ({exc}); normal scheduling"
+            log.warning("EGM endpoint: %s", self.rt_note)
+
+    def _run(self) -> None:
+        self._set_priority()
+        sock = self._sock
+        assert sock is not None
+        poller = select.poll()
+        poller.register(sock.fileno(), select.POLLIN)
+        poller.register(self._wake_r, select.POLLIN)
+        try:
+            while not self._stop.is_set():
+                if self.spin_ns and self._spin(sock):
+                    continue
+                if not poller.poll(50):
+                    self.handler.idle(self.clock())
+                    continue
+                self._serve(sock)
+        except BaseException as exc:  # the thread must say why it died
+            self.error = exc
+            log.exception("EGM endpoint thread died")
+
+    def _spin(self, sock: socket.socket) -> bool:
+        """Busy-wait around the next expected datagram (``spin_s`` either side of it).
+
+        Saves the kernel's wake-up of a sleeping thread (tens of µs on a VM) at the
+        cost of up to 2 × ``spin_s`` of CPU per cycle. Each non-blocking recv releases
+        the GIL, so other threads keep running. False: not in a spin window.
+        """
+        last = self.link.last_rx_ns
+        if last is None:
+            return False
+        expected = last + self.cycle_ns
+        now = self.clock()
+        start, end = expected - self.spin_ns, expected + self.spin_ns
+        if now >= end:
+            return False
+        if now < start:
+            fds = [sock.fileno(), self._wake_r]
+            readable, _, _ = select.select(fds, [], [], (start - now) * 1e-9)
+            if readable:
+                self._serve(sock)
+                return True
+        while self.clock() < end and not self._stop.is_set():
+            if self._serve(sock):
+                return True
+        return True
+
+    def _serve(self, sock: socket.socket) -> bool:
+        """Drain the socket and answer the newest fresh datagram; False if nothing was queued."""
+        link = self.link
+        clock = self.clock
+        newest: tuple[RobotDatagram, Arrival, int, tuple[str, int], bytes] | None = None
+        drained = 0
+        while True:
+            try:
+                data, addr = sock.recvfrom(RECV_BUFFER)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # e.g. ICMP port unreachable reported on a later recv
+                self._log.warn("recv", f"EGM recv error: {exc}", clock())
+                break
+            rx_ns = clock()
+            drained += 1
+            if addr[0] != self.controller_host or (
+                self.controller_port and addr[1] != self.controller_port
+            ):
+                link.foreign += 1
+                self._log.warn(
+                    "foreign", f"EGM: datagram from foreign source {addr[0]}:{addr[1]}", rx_ns
+                )
+                continue
+            try:
+                dg = self.codec.decode_robot_fast(data)
+            except DecodeError as exc:
+                link.refuse("malformed")
+                self._log.warn("malformed", f"EGM: refused datagram: {exc}", rx_ns)
+                continue
+            arrival = link.arrive(dg, rx_ns)
+            if not arrival.fresh:
+                continue
+            if newest is not None:
+                self.stale_skipped += 1
+                # A motion start inside a drained backlog must not be lost.
+                if newest[1].motion_start and not arrival.motion_start:
+                    arrival = Arrival(arrival.kind, True)
+                if newest[1].kind == "session":
+                    arrival = Arrival("session", arrival.motion_start)
+            newest = (dg, arrival, rx_ns, addr, data)
+        if not drained:
+            return False
+        link.backlog_max = max(link.backlog_max, drained)
+        if newest is None:
+            return True
+        dg, arrival, rx_ns, addr, data = newest
+        try:
+            payload = self.handler.reply(dg, arrival, rx_ns)
+        except (DecodeError, SafetyError) as exc:
+            reason = "refused" if isinstance(exc, SafetyError) else "invalid"
+            link.refuse(reason)
+            self._log.warn(reason, f"EGM: no reply: {exc}", rx_ns)
+            return True
+        if payload is None:
+            return True
+        try:
+            sock.sendto(payload, addr)
+        except OSError as exc:
+            self.tx_errors += 1
+            self._log.warn("send", f"EGM send error: {exc}", rx_ns)
+            return True
+        tx_ns = clock()
+        self.tx_count += 1
+        dt = tx_ns - rx_ns
+        self.reply_ns.append(dt)
+        if dt > self.reply_deadline_ns:
+            self.late_replies += 1
+        # The reply used only the validated fast part; the rest is validated now. A failure
+        # is counted like any malformed datagram, and nothing of it reaches the application.
+        try:
+            full = self.codec.complete_robot(data, dg)
+        except DecodeError as exc:
+            link.refuse("malformed")
+            self._log.warn("malformed", f"EGM: refused datagram (after reply): {exc}", tx_ns)
+            return True
+        link.complete(full)
+        self.handler.after_reply(full, rx_ns, tx_ns)
+        return True

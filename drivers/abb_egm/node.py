@@ -1,0 +1,88 @@
+"""The EGM driver on the cell's bus: targets in, feedback and health out, a liveliness token.
+
+Keys (``hilmsg.keys.Keys``, prefix ``hil/<cell>``):
+
+================================  ===========  ====================================
+``robot/joint_targets``           subscribed   :class:`~hilmsg.robot.RobotJointTarget`
+``robot/pose_targets``            subscribed   :class:`~hilmsg.robot.RobotPoseTarget` (pose mode)
+``robot/feedback``                published    :class:`~hilmsg.robot.RobotFeedback`, every cycle
+``health/robot``                  published    :class:`~hilmsg.health.DeviceHealth`, 2 Hz
+``alive/<process>``               liveliness   held while the node runs
+================================  ===========  ====================================
+
+Subscriptions only store the newest target (``Bus.latest``): Zenoh's thread is
+never blocked and the endpoint thread reads the newest without waiting.
+Freshness is judged in-band by the driver (arrival time of each target), not by
+the liveliness token alone (a hung loop keeps its token for the whole lease).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
+from hilmsg.bus import Bus
+from hilmsg.health import DeviceHealth
+from hilmsg.keys import Keys
+from hilmsg.robot import RobotFeedback, RobotJointTarget, RobotPoseTarget
+
+log = logging.getLogger("hilgw.egm")
+
+
+class EgmNode:
+    """Owns an :class:`EgmDriver` wired to ``bus``; the caller owns (and closes) the bus."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        config: EgmDriverConfig | None = None,
+        keys: Keys | None = None,
+        process: str = "egm",
+    ) -> None:
+        self.bus = bus
+        self.keys = keys or Keys()
+        self.process = process
+        cfg = config or EgmDriverConfig()
+        self.joint_targets = bus.latest(self.keys.robot_joint_targets, RobotJointTarget)
+        self.pose_targets = bus.latest(self.keys.robot_pose_targets, RobotPoseTarget)
+        self._feedback_pub = bus.publisher(self.keys.robot_feedback, RobotFeedback)
+        self._health_pub = bus.publisher(self.keys.health("robot"), DeviceHealth)
+        self.driver = EgmDriver(
+            cfg,
+            joint_targets=self.joint_targets.get,
+            pose_targets=self.pose_targets.get,
+            on_feedback=self._feedback_pub.put,
+        )
+        self._stop = threading.Event()
+        self._health_thread: threading.Thread | None = None
+
+    def start(self, activate: bool = True) -> None:
+        self.driver.configure()
+        if activate:
+            self.driver.activate()
+        self.bus.declare_alive(self.keys.alive(self.process))
+        self._health_thread = threading.Thread(
+            target=self._health_loop, name="egm-health", daemon=True
+        )
+        self._health_thread.start()
+
+    def _health_loop(self) -> None:
+        period = self.driver.config.health_period_s
+        while not self._stop.wait(period):
+            try:
+                self._health_pub.put(self.driver.health())
+            except Exception:
+                log.exception("EGM health publish failed")
+
+    def close(self) -> None:
+        """Ramp down, stop, publish a last health. Idempotent."""
+        self._stop.set()
+        if self._health_thread is not None:
+            self._health_thread.join(2.0)
+            self._health_thread = None
+        self.driver.close()
+        try:
+            self._health_pub.put(self.driver.health())
+        except Exception:
+            log.debug("last health not published", exc_info=True)
