@@ -33,6 +33,7 @@ import math
 import multiprocessing as mp
 import socket
 import struct
+import sys
 import threading
 import time
 from multiprocessing.connection import Connection
@@ -57,6 +58,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--spin-us", type=float, default=200.0, help="driver's spin before deadlines"
     )
     parser.add_argument("--raw-packets", type=int, default=1000, help="bare-UDP baseline size")
+    parser.add_argument(
+        "--switch-interval-us",
+        type=float,
+        default=None,
+        help="sys.setswitchinterval for this process (CPython's default is 5000 µs)",
+    )
+    parser.add_argument(
+        "--no-geometry-check", action="store_true", help="targets: skip the FK + pose check"
+    )
 
 
 # --------------------------------------------------------------------------- emulator side
@@ -261,13 +271,23 @@ def _jitter_us_p99(times_ns: list[int], period_ns: int) -> float:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    rate = float(args.rate)
+    switch_before = sys.getswitchinterval()
+    if args.switch_interval_us is not None:
+        sys.setswitchinterval(args.switch_interval_us * 1e-6)
+    try:
+        return _run(args, rate)
+    finally:
+        sys.setswitchinterval(switch_before)
+
+
+def _run(args: argparse.Namespace, rate: float) -> dict[str, Any]:
     from drivers.stewart.driver import DriverConfig, DriverMode, StewartDriver
     from drivers.stewart.protocol import WireMode
     from drivers.stewart.safety import SafetyParams
     from drivers.stewart.transport import UdpTransport
     from hilmsg.bus import InMemoryBus
 
-    rate = float(args.rate)
     if args.inprocess:
         local = _InProcess(rate, args.feedback_rate)
         addr, raw_addr = local.emu.address, local.raw.address
@@ -280,8 +300,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             target=_emulator_main, args=(child_conn, rate, args.feedback_rate), daemon=True
         )
         child.start()
-        if not conn.poll(30.0):
-            raise RuntimeError("the emulator process did not start within 30 s")
+        deadline = time.monotonic() + 30.0
+        while not conn.poll(0.1):
+            if not child.is_alive() or time.monotonic() > deadline:
+                child.kill()
+                raise RuntimeError(f"the emulator process did not start (exit {child.exitcode})")
         addr, raw_addr = conn.recv()
     raw_sent = _raw_baseline(raw_addr, args.raw_packets, rate)
 
@@ -291,7 +314,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         rate_hz=rate,
         mode=WireMode.DOF if args.mode == "dof" else WireMode.LENGTH,
         spin_us=min(args.spin_us, 0.5e6 / rate),
-        safety=SafetyParams(ramp_speed_mps=0.25, ramp_accel_mps2=2.0),
+        safety=SafetyParams(
+            ramp_speed_mps=0.25, ramp_accel_mps2=2.0, check_geometry=not args.no_geometry_check
+        ),
     )
     bus = InMemoryBus()
     transport = _RecordingTransport(UdpTransport(cfg.controller, cfg.local))
@@ -338,6 +363,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "mode": args.mode,
         "emulator": "thread" if args.inprocess else "process",
         "duration_s": round((t_end - t_begin) * 1e-9, 3),
+        "switch_interval_us": round(sys.getswitchinterval() * 1e6, 1),
+        "geometry_check": not args.no_geometry_check,
         "commands_sent": len(sent),
         "commands_received": len(rx_log),
     }
