@@ -75,6 +75,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="ask the autopilot for the stream rates with MAV_CMD_SET_MESSAGE_INTERVAL",
     )
+    p.add_argument(
+        "--rate",
+        action="append",
+        default=None,
+        metavar="MESSAGE=HZ",
+        help="a rate to request (repeatable; implies --request-rates), e.g. SCALED_IMU=100 "
+        "for ArduPilot, which sends no HIGHRES_IMU",
+    )
     p.add_argument("--no-timesync", action="store_true", help="align clocks on arrival times only")
     p.add_argument(
         "--cell", default="lab", help="Zenoh key prefix hil/<cell>/ (default %(default)s)"
@@ -103,7 +111,7 @@ def build_config(args: argparse.Namespace) -> Any:
     """The :class:`MavlinkConfig` the arguments describe (raises ConfigError)."""
     from drivers.mavlink.clock import ClockParams
     from drivers.mavlink.codec import DEFAULT_ORIGIN, FrameContext
-    from drivers.mavlink.config import MavlinkConfig
+    from drivers.mavlink.config import DEFAULT_RATE_REQUESTS, MavlinkConfig
     from drivers.mavlink.geodesy import GeodeticOrigin
 
     origin = DEFAULT_ORIGIN
@@ -113,6 +121,18 @@ def build_config(args: argparse.Namespace) -> Any:
         except ValueError:
             raise ConfigError(f"--origin {args.origin!r}: expected LAT,LON,H") from None
         origin = GeodeticOrigin(lat, lon, h)
+    requests: tuple[tuple[str, float], ...] | None = None
+    if args.rate:
+        parsed = []
+        for item in args.rate:
+            name, sep, hz = item.partition("=")
+            try:
+                parsed.append((name.strip().upper(), float(hz)))
+            except ValueError:
+                raise ConfigError(f"--rate {item!r}: expected MESSAGE=HZ") from None
+            if not sep:
+                raise ConfigError(f"--rate {item!r}: expected MESSAGE=HZ")
+        requests = tuple(parsed)
     frame = FrameContext(
         origin=origin,
         geoid_undulation_m=args.geoid_undulation,
@@ -126,7 +146,8 @@ def build_config(args: argparse.Namespace) -> Any:
         target_system=args.target_system,
         frame=frame,
         clock=ClockParams(use_timesync=not args.no_timesync),
-        request_rates=args.request_rates,
+        request_rates=args.request_rates or requests is not None,
+        rate_requests=DEFAULT_RATE_REQUESTS if requests is None else requests,
     )
 
 

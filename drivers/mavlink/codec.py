@@ -154,7 +154,8 @@ class FrameContext:
 
 
 def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+    # NaN and ±inf survive a sum (inf − inf is NaN); float32 wire values cannot overflow it.
+    return math.isfinite(sum(values))
 
 
 # --- decoding: MAVLink → samples ----------------------------------------------------------------

@@ -22,6 +22,18 @@ def test_driver_command_is_registered_and_builds_its_config():
     assert cfg.request_rates and not cfg.clock.use_timesync
 
 
+def test_rate_requests_from_the_command_line():
+    args = build_parser().parse_args(
+        ["driver", "mavlink", "--rate", "scaled_imu=100", "--rate", "ATTITUDE=50"]
+    )
+    cfg = build_config(args)
+    assert cfg.request_rates
+    assert cfg.rate_requests == (("SCALED_IMU", 100.0), ("ATTITUDE", 50.0))
+    for bad in ("SCALED_IMU", "SCALED_IMU=fast", "NOPE=5"):
+        with pytest.raises(ConfigError):
+            build_config(build_parser().parse_args(["driver", "mavlink", "--rate", bad]))
+
+
 def test_driver_command_refuses_a_bad_origin():
     args = build_parser().parse_args(["driver", "mavlink", "--origin", "north"])
     with pytest.raises(ConfigError):
@@ -55,3 +67,12 @@ def test_short_runs_exit_cleanly():
         rx.close()
     assert main(["driver", "mavlink", "--connection", "udpin:127.0.0.1:0", "--duration", "0.3",
                  "--status-every", "0"]) == 0  # fmt: skip
+
+
+def test_bench_is_registered_and_its_in_process_part_runs():
+    from bench.mavlink import baselines
+
+    args = build_parser().parse_args(["bench", "mavlink", "--json", "--rate", "250"])
+    assert args.rate == 250.0
+    out = baselines(200)
+    assert out["framer_msgs_per_s"] > 0 and out["session_vs_pymavlink_ratio"] > 0
