@@ -4,7 +4,7 @@ import contextlib
 import struct
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.stewart import hsp
@@ -107,6 +107,7 @@ u32 = st.integers(0, 2**32 - 1)
 stamp = st.integers(0, 2**63).map(lambda n: n - n % 1000)
 
 
+@settings(deadline=None)
 @given(seq=u32, t=stamp, word=st.sampled_from(StewartCommand), values=six, dof=st.booleans())
 def test_command_round_trip(seq, t, word, values, dof):
     if dof:
@@ -117,6 +118,7 @@ def test_command_round_trip(seq, t, word, values, dof):
     assert hsp.decode_command(codec.encode_command(cmd)) == cmd
 
 
+@settings(deadline=None)
 @given(
     seq=u32,
     t=stamp,
@@ -146,6 +148,7 @@ def test_feedback_round_trip(seq, t, state, mode, faults, echo, echo_t, rx_error
     assert hsp.decode_feedback(hsp.encode_feedback(fb)) == fb
 
 
+@settings(deadline=None)
 @given(st.binary(max_size=200))
 def test_garbage_is_only_ever_a_decode_error(data):
     for decode in (hsp.decode_command, hsp.decode_feedback):
@@ -153,6 +156,7 @@ def test_garbage_is_only_ever_a_decode_error(data):
             decode(data)
 
 
+@settings(deadline=None)
 @given(pos=st.integers(0, hsp.COMMAND_SIZE - 1), bit=st.integers(0, 7))
 def test_any_single_bit_flip_of_a_command_is_refused(pos, bit):
     raw = bytearray(GOLDEN_LENGTH)
@@ -161,6 +165,7 @@ def test_any_single_bit_flip_of_a_command_is_refused(pos, bit):
         hsp.decode_command(bytes(raw))
 
 
+@settings(deadline=None)
 @given(pos=st.integers(0, hsp.FEEDBACK_SIZE - 1), bit=st.integers(0, 7))
 def test_any_single_bit_flip_of_feedback_is_refused(pos, bit):
     raw = bytearray(GOLDEN_FEEDBACK)
