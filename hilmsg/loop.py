@@ -27,3 +27,26 @@ class LoopState(Message):
     compute_us: float
     lateness_us: float
     overruns: int
+
+
+@dataclass(frozen=True, slots=True)
+class LoopStatus(Message):
+    """The loop's mission and timing summary, a few times per second and on every change."""
+
+    TYPE_ID = 0x0403
+    stamp_ns: int
+    seq: int
+    scenario: str
+    armed: bool
+    phase: Phase
+    t_s: float  # scenario time
+    command_seq: int  # last MissionCommand applied
+    last_refusal: str  # why the last command was refused ("" if none)
+    rate_hz: float
+    cycles: int
+    missed_deadlines: int
+    lateness_us_p99: float
+    compute_us_p99: float
+    robot_verdict: str  # REACHABLE / CLAMPED / UNREACHABLE of the last robot target
+    stewart_verdict: str
+    detail: str  # human-readable state, e.g. why the loop holds
