@@ -53,6 +53,10 @@ class Keys:
         return self.key("loop", "state")
 
     @property
+    def loop_status(self) -> str:
+        return self.key("loop", "status")
+
+    @property
     def mission_events(self) -> str:
         return self.key("mission", "events")
 
