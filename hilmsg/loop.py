@@ -49,4 +49,5 @@ class LoopStatus(Message):
     compute_us_p99: float
     robot_verdict: str  # REACHABLE / CLAMPED / UNREACHABLE of the last robot target
     stewart_verdict: str
+    scenario_check: str  # "" when the selected scenario is reachable, else where and why not
     detail: str  # human-readable state, e.g. why the loop holds
