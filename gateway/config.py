@@ -1,0 +1,257 @@
+"""The cell file: one TOML file describing a HIL cell, validated with pydantic.
+
+Every section is optional and has loopback-safe defaults; ``hilgw run``
+without a file runs the emulated cell (``gateway/cells/emulated.toml``). A
+device is *emulated* unless its section names a real address: then the
+supervisor starts only its driver, and the operator's hardware answers.
+
+Example (the emulated cell, abridged; see ``gateway/cells/*.toml``)::
+
+    [cell]
+    name = "lab"
+
+    [zenoh]
+    listen = ["tcp/127.0.0.1:7447"]
+
+    [api]
+    port = 8080
+    token_env = "HILGW_TOKEN"
+
+    [robot]
+    emulated = true
+    variant = "500/2.55"
+
+Errors name the file, the field and the reason (``ConfigError``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import secrets
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from hilmsg.bus import BusConfig
+from hilmsg.errors import ConfigError
+
+LOOPBACK = "127.0.0.1"
+CELLS_DIR = Path(__file__).parent / "cells"
+
+Vec3 = tuple[float, float, float]
+Port = Annotated[int, Field(ge=0, le=65535)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Pose(_Model):
+    """A rigid transform: translation (m) then roll, pitch, yaw (ZYX, degrees)."""
+
+    xyz_m: Vec3 = (0.0, 0.0, 0.0)
+    rpy_deg: Vec3 = (0.0, 0.0, 0.0)
+
+    @field_validator("xyz_m", "rpy_deg")
+    @classmethod
+    def _finite(cls, v: Vec3) -> Vec3:
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("values must be finite")
+        return v
+
+    def matrix(self) -> np.ndarray:
+        r, p, y = (math.radians(a) for a in self.rpy_deg)
+        cr, sr, cp, sp, cy, sy = (
+            math.cos(r),
+            math.sin(r),
+            math.cos(p),
+            math.sin(p),
+            math.cos(y),
+            math.sin(y),
+        )
+        X = np.eye(4)
+        X[:3, :3] = [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+        X[:3, 3] = self.xyz_m
+        return X
+
+
+class CellSection(_Model):
+    name: str = Field("lab", pattern=r"^[a-z0-9_-]+$", description="Zenoh prefix hil/<name>/")
+
+
+class ZenohSection(_Model):
+    """The gateway's Zenoh session; every child process connects to ``listen[0]``."""
+
+    mode: Literal["peer", "router", "client"] = "peer"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    lease_ms: int = Field(1000, ge=100)
+    user: str | None = None
+    password_env: str | None = None  # the password itself never sits in the file
+
+    def bus_config(self) -> BusConfig:
+        password = os.environ.get(self.password_env) if self.password_env else None
+        return BusConfig(
+            mode=self.mode,
+            listen=self.listen,
+            connect=self.connect,
+            lease_ms=self.lease_ms,
+            user=self.user,
+            password=password,
+        )
+
+    def child_bus_config(self) -> BusConfig:
+        """How a child process joins: an ephemeral loopback listener, connected to the gateway."""
+        connect = self.connect if self.mode == "client" else self.listen[:1]
+        return BusConfig(mode="peer", listen=("tcp/127.0.0.1:0",), connect=connect)
+
+
+class ApiSection(_Model):
+    """REST + dashboard. Loopback by default; mutating endpoints need the bearer token."""
+
+    host: str = LOOPBACK
+    port: Port = 8080
+    token: str | None = Field(None, repr=False)  # literal token (discouraged outside tests)
+    token_env: str | None = "HILGW_TOKEN"
+    token_file: Path | None = None
+    # A low-privilege credential that may only abort (so an abort is never blocked).
+    abort_token_env: str | None = "HILGW_ABORT_TOKEN"
+
+    def resolve_token(self) -> tuple[str, str]:
+        """(token, where it came from). Generates one for this run if none is configured."""
+        if self.token:
+            return self.token, "the cell file"
+        if self.token_file is not None:
+            try:
+                text = self.token_file.read_text().strip()
+            except OSError as exc:
+                raise ConfigError(f"api.token_file {self.token_file}: {exc}") from exc
+            if not text:
+                raise ConfigError(f"api.token_file {self.token_file} is empty")
+            return text, str(self.token_file)
+        if self.token_env and os.environ.get(self.token_env):
+            return os.environ[self.token_env], f"${self.token_env}"
+        return secrets.token_urlsafe(24), "generated for this run"
+
+
+class LoopSection(_Model):
+    rate_hz: float = Field(250.0, ge=50.0, le=1000.0)
+    physics_substeps: int = Field(4, ge=1, le=20)
+    spin_us: float = Field(300.0, ge=0.0, le=2000.0)  # sleep to deadline − spin, then spin
+    realtime: bool = False  # SCHED_FIFO if permitted (falls back with a message)
+    overrun_abort: int = Field(25, ge=1)  # consecutive missed deadlines that abort the mission
+    ideal_sensors: bool = False  # fly on the vehicle model's truth (no estimator)
+
+
+class RobotSection(_Model):
+    emulated: bool = True
+    variant: str = "500/2.55"
+    egm_port: Port = 6510  # the driver's UDP port (the UdpUc device's remote port)
+    egm_bind: str = LOOPBACK  # the driver's address (the UdpUc device's remote address)
+    controller_host: str = LOOPBACK  # the only accepted source of EGM datagrams
+    track: bool = True
+    track_travel_m: tuple[float, float] = (0.0, 12.0)
+    track_speed_mps: float = Field(1.0, gt=0.0, le=3.0)
+    track_accel_mps2: float = Field(1.0, gt=0.0, le=10.0)
+    base: Pose = Pose()  # X_CB: track foot (base plate) in the cell
+    pedestal: Pose = Pose()  # X_BR
+    tool: Pose = Pose()  # X_FH: flange → sensor head
+    joint_margin_deg: float = Field(2.0, ge=0.0, le=15.0)
+
+
+class StewartSection(_Model):
+    emulated: bool = True
+    geometry: Literal["example_lab"] = "example_lab"
+    base: Pose = Pose()  # X_CP: platform base in the cell
+    controller_host: str = LOOPBACK
+    controller_port: Port = 0  # 0: chosen at start (emulated cell)
+    rate_hz: float = Field(250.0, ge=60.0, le=1000.0)
+
+
+class MavlinkSection(_Model):
+    emulated: bool = True
+    connection: str = "udpin:127.0.0.1:14550"
+    origin_lat_deg: float = Field(44.4268, ge=-90.0, le=90.0)  # geodetic origin of W
+    origin_lon_deg: float = Field(26.1025, ge=-180.0, le=180.0)
+    origin_alt_m: float = 80.0
+
+
+class MappingSection(_Model):
+    """World W → cell C: p_C = R_CW·(s·p_W) + p_CW."""
+
+    world: Pose = Pose()  # X_CW
+    scale: float = Field(1.0, gt=0.0, le=10.0)
+    allocation: Literal["platform", "attitude", "saturate"] = "saturate"
+
+
+class RecorderSection(_Model):
+    dir: Path = Path("runs")
+    flush_period_s: float = Field(0.5, gt=0.0, le=1.0)  # a crash loses at most this
+
+
+class ScenarioSection(_Model):
+    default: str = "paper"
+
+
+class CellConfig(_Model):
+    cell: CellSection = CellSection()
+    zenoh: ZenohSection = ZenohSection()
+    api: ApiSection = ApiSection()
+    loop: LoopSection = LoopSection()
+    robot: RobotSection = RobotSection()
+    stewart: StewartSection = StewartSection()
+    mavlink: MavlinkSection = MavlinkSection()
+    mapping: MappingSection = MappingSection()
+    recorder: RecorderSection = RecorderSection()
+    scenario: ScenarioSection = ScenarioSection()
+
+    @model_validator(mode="after")
+    def _check(self) -> CellConfig:
+        for ep in (*self.zenoh.listen, *self.zenoh.connect):
+            if not ep.startswith(("tcp/", "udp/", "tls/", "quic/", "unixsock-stream/")):
+                raise ValueError(f"zenoh endpoint {ep!r}: expected e.g. tcp/127.0.0.1:7447")
+        if not self.zenoh.listen and self.zenoh.mode != "client":
+            raise ValueError("zenoh.listen: the gateway needs one endpoint for its children")
+        lo, hi = self.robot.track_travel_m
+        if not hi - lo > 0.1:
+            raise ValueError(f"robot.track_travel_m {self.robot.track_travel_m}: need max > min")
+        return self
+
+    @property
+    def emulated_devices(self) -> list[str]:
+        return [n for n in ("robot", "stewart", "mavlink") if getattr(self, n).emulated]
+
+    @property
+    def any_emulated(self) -> bool:
+        return bool(self.emulated_devices)
+
+
+def load_cell(path: Path | str | None = None) -> CellConfig:
+    """Read and validate a cell file (default: the emulated cell)."""
+    p = Path(path) if path is not None else CELLS_DIR / "emulated.toml"
+    try:
+        raw = tomllib.loads(p.read_text())
+    except OSError as exc:
+        raise ConfigError(f"cell file {p}: {exc.strerror or exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"cell file {p}: not valid TOML: {exc}") from exc
+    return parse_cell(raw, source=str(p))
+
+
+def parse_cell(raw: dict[str, Any], source: str = "<cell>") -> CellConfig:
+    try:
+        return CellConfig.model_validate(raw)
+    except ValidationError as exc:
+        lines = [
+            f"  {'.'.join(str(x) for x in err['loc']) or '(top)'}: {err['msg']}"
+            for err in exc.errors()
+        ]
+        raise ConfigError(f"cell file {source} is not valid:\n" + "\n".join(lines)) from None
