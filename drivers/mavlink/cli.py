@@ -203,6 +203,10 @@ def run(args: argparse.Namespace) -> int:
             h = driver.last_health
             if h is not None:
                 print(f"{h.state.name:<8} {h.rx_rate_hz:7.0f} msg/s  {h.detail}", file=sys.stderr)
+            rates = driver.last_message_rates
+            if rates:
+                shown = ", ".join(f"{k} {v:.0f}" for k, v in rates.items())
+                print(f"         messages/s: {shown}", file=sys.stderr)
         return 0 if driver.error == "" else 1
     finally:
         driver.close()

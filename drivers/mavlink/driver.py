@@ -104,6 +104,7 @@ class MavlinkDriver:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.last_health: DeviceHealth | None = None
+        self.last_message_rates: dict[str, float] = {}  # per MAVLink message type, Hz
         self.published = 0
         self.tx_failures = 0
         self.publish_errors = 0
@@ -296,6 +297,7 @@ class MavlinkDriver:
 
     def _publish_status(self, now: int) -> None:
         session = self.session
+        self.last_message_rates = session.message_rates(now)
         try:
             for st in session.stream_statuses(now):
                 self._stream_status_pubs[st.stream].put(st)

@@ -150,6 +150,7 @@ class MavlinkSession:
         self._status_seq = 0
         self._health_seq = 0
         self._health_prev: tuple[int, int, int, int] | None = None  # t, rx, lost, expected
+        self._rates_prev: tuple[int, dict[str, int]] | None = None
         self._handlers: dict[str, Callable[[MAVLinkMessage, int], Output | None]] = {
             "HIGHRES_IMU": self._stream_handler("imu", codec.imu_from_highres, _usec),
             "SCALED_IMU": self._stream_handler("imu", codec.imu_from_scaled, _boot_ms),
@@ -355,6 +356,19 @@ class MavlinkSession:
         return self.take_outgoing()
 
     # --- status and health -------------------------------------------------------------------
+    def message_rates(self, now_ns: int) -> dict[str, float]:
+        """Rate (Hz) of every MAVLink message type received since the previous call."""
+        prev = self._rates_prev
+        self._rates_prev = (now_ns, dict(self.msg_counts))
+        if prev is None or now_ns <= prev[0]:
+            return {}
+        dt = (now_ns - prev[0]) * 1e-9
+        return {
+            name: (n - prev[1].get(name, 0)) / dt
+            for name, n in sorted(self.msg_counts.items())
+            if n != prev[1].get(name, 0)
+        }
+
     def heartbeat_age_s(self, now_ns: int) -> float | None:
         t = self.heartbeat.last_rx_ns
         return None if t is None else (now_ns - t) * 1e-9

@@ -100,6 +100,16 @@ def test_streams_arrive_at_their_rates_and_the_device_is_ok():
     assert link.ignored_msgs >= 35  # ATTITUDE while ATTITUDE_QUATERNION is fresh
 
 
+def test_per_message_rates():
+    rig = Rig(emu=FcEmulatorConfig()).run(1.0)
+    rig.session.message_rates(rig.now())
+    rig.run(2.0)
+    rates = rig.session.message_rates(rig.now())
+    assert rates["HIGHRES_IMU"] == pytest.approx(250, rel=0.01)
+    assert rates["ATTITUDE"] == pytest.approx(10, rel=0.05)  # counted though not published
+    assert rates["HEARTBEAT"] == pytest.approx(2, rel=0.01)  # autopilot and camera
+
+
 def test_timesync_stamps_are_the_measurement_times_on_the_gateway_clock():
     """THEN stamp − GW is the sample time: exact (µs streams) or within 1 ms (ms streams)."""
     rig = Rig().run(2.0)
