@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import lapack as _lapack
 
 from controller.motion_limits import limit_step
 from hilmsg.errors import ConfigError
@@ -77,16 +78,27 @@ __all__ = [
 
 
 def so3_exp(theta: ArrayLike) -> FloatArray:
-    """Rotation matrix of the rotation vector ``theta`` (rad), Rodrigues' formula."""
-    w = np.asarray(theta, dtype=np.float64)
-    angle = math.sqrt(float(w @ w))
-    if angle < 1e-12:
-        K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-        return np.asarray(np.eye(3) + K, dtype=np.float64)
-    k = w / angle
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    s, c = math.sin(angle), math.cos(angle)
-    return np.asarray(np.eye(3) + s * K + (1.0 - c) * (K @ K), dtype=np.float64)
+    """Rotation matrix of the rotation vector ``theta`` (rad), Rodrigues' formula.
+
+    Scalar arithmetic on purpose: for one 3×3 this is several times faster
+    than the equivalent numpy expression, and it runs in every FK iteration.
+    """
+    wx, wy, wz = (float(v) for v in np.asarray(theta, dtype=np.float64))
+    angle2 = wx * wx + wy * wy + wz * wz
+    if angle2 < 1e-16:
+        a, b = 1.0 - angle2 / 6.0, 0.5 - angle2 / 24.0
+    else:
+        angle = math.sqrt(angle2)
+        a = math.sin(angle) / angle
+        b = (1.0 - math.cos(angle)) / angle2
+    # R = I + a·K + b·K², K = [w]×
+    return np.array(
+        [
+            [1.0 - b * (wy * wy + wz * wz), -a * wz + b * wx * wy, a * wy + b * wx * wz],
+            [a * wz + b * wx * wy, 1.0 - b * (wx * wx + wz * wz), -a * wx + b * wy * wz],
+            [-a * wy + b * wx * wz, a * wx + b * wy * wz, 1.0 - b * (wx * wx + wy * wy)],
+        ]
+    )
 
 
 def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> FloatArray:
@@ -395,10 +407,10 @@ def forward_kinematics(
             return FkResult(p, R, it, True, residual)
         if it == max_iter:
             break
-        try:
-            delta = np.linalg.solve(_jacobian_from(Rb, lv, length), -r)
-        except np.linalg.LinAlgError:
-            break
+        # LAPACK directly: ~1 µs against ~6 µs for np.linalg.solve at 6×6.
+        _, _, delta, info = _lapack.dgesv(_jacobian_from(Rb, lv, length), -r)
+        if info != 0:
+            break  # singular Jacobian: reported as not converged
         p = p + delta[:3]
         R = so3_exp(delta[3:]) @ R
     return FkResult(p, R, max_iter, False, residual)

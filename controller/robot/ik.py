@@ -46,6 +46,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import lapack as _lapack
+from scipy.optimize import lsq_linear as _lsq_linear
 
 from controller.motion_limits import braking_speed_bound, step_window
 from controller.robot.model import RobotModel
@@ -67,8 +69,10 @@ class IkOptions:
 
     dt_s: float = 0.004  # one EGM cycle at 250 Hz
     max_iterations: int = 8
-    tol_position_m: float = 1e-10  # iteration stop; Newton converges quadratically (~1 step)
-    tol_rotation_rad: float = 1e-10
+    # Iteration stop, near floating-point resolution at a 10 m reach: Newton converges
+    # quadratically, so this costs at most ~1 more step than a loose tolerance would.
+    tol_position_m: float = 1e-12
+    tol_rotation_rad: float = 1e-12
     accept_position_m: float = 1e-6  # REACHABLE when within this (1 µm, 1 µrad)
     accept_rotation_rad: float = 1e-6
     sigma_threshold: float = 0.05  # ε: σ_min of the weighted Jacobian where damping starts
@@ -436,7 +440,8 @@ class RealTimeIk:
             JW = J * winv
             A = JW @ J.T
             if it == 0:
-                smin2 = float(np.linalg.eigvalsh(A)[0])
+                w, _, _ = _lapack.dsyev(A, compute_v=0)
+                smin2 = float(w[0])
                 eps2 = opts.sigma_threshold**2
                 lam2 = 1e-12
                 if smin2 < eps2:
@@ -445,15 +450,18 @@ class RealTimeIk:
             if track and opts.posture_gain > 0.0 and winv[0] > 0.0:
                 # Posture request kept inside half the track's window, so that it
                 # steers the redundancy without pinning the track at a bound.
-                z = np.zeros(self._nq)
-                z[0] = min(
+                z0 = min(
                     max(opts.posture_gain * (s_pref - q[0]), 0.5 * (lo[0] - q[0])),
                     0.5 * (hi[0] - q[0]),
                 )
-                x = np.linalg.solve(A, np.column_stack((err, J @ z)))
-                dq = JW.T @ (x[:, 0] - x[:, 1]) + z
+                rhs = np.empty((6, 2))
+                rhs[:, 0] = err
+                rhs[:, 1] = J[:, 0] * z0
+                x = _spd_solve(A, rhs)
+                dq = JW.T @ (x[:, 0] - x[:, 1])
+                dq[0] += z0
             else:
-                dq = JW.T @ np.linalg.solve(A, err)
+                dq = JW.T @ _spd_solve(A, err)
             qn = q + dq
             out = (qn < lo) | (qn > hi)
             if out.any():
@@ -461,6 +469,36 @@ class RealTimeIk:
                 newly_locked = bool(np.any(winv[out] > 0.0))
                 winv[out] = 0.0  # locked at its bound for the rest of this cycle
             q = qn
+        return q, it, ep, er
+
+    def _solve_boxed(
+        self, q: FloatArray, target: pin.SE3, lo: FloatArray, hi: FloatArray, iterations: int = 4
+    ) -> tuple[FloatArray, int, float, float]:
+        """Gauss-Newton with each linear step a bounded least-squares problem (BVLS).
+
+        ``min |J·dq − e|`` subject to ``lo ≤ q + dq ≤ hi``, re-linearised up to
+        ``iterations`` times. Slower than :meth:`_solve` (scipy), so only used
+        when that one ends close to the target but short of it.
+        """
+        model, data, fid = self._model, self._data, self._fid
+        ep = er = math.inf
+        it = 0
+        for it in range(iterations + 1):
+            pin.computeJointJacobians(model, data, q)
+            M = pin.updateFramePlacement(model, data, fid)
+            err = pin.log6(M.actInv(target)).vector
+            dp = M.translation - target.translation
+            ep = math.sqrt(float(dp @ dp))
+            er = math.sqrt(float(err[3:] @ err[3:]))
+            if ep <= self.options.tol_position_m and er <= self.options.tol_rotation_rad:
+                break
+            if it == iterations:
+                break
+            J = pin.getFrameJacobian(model, data, fid, _LOCAL)
+            lb = np.minimum(lo - q, 0.0)
+            ub = np.maximum(hi - q, 0.0)
+            step = _lsq_linear(J, err, bounds=(lb, ub + 1e-300), method="bvls").x
+            q = np.minimum(np.maximum(q + step, lo), hi)
         return q, it, ep, er
 
     def _reconfiguration(self, q_star: FloatArray, q_now: FloatArray) -> str | None:
@@ -488,11 +526,14 @@ class RealTimeIk:
     ) -> FloatArray:
         """Per axis, the fastest move towards a (moving) goal ``q_star`` without overshoot.
 
-        The goal's speed is estimated from the previous cycle's goal; the
-        command closes the gap at the speed from which the relative motion can
+        A goal inside this cycle's window is taken as it is. Otherwise the
+        goal's speed is estimated from the previous cycle's goal; the command
+        closes the gap at the speed from which the relative motion can
         still be braked to rest at the goal, ``v = v_goal + sign(d)·v_brake(|d|)``,
         then clipped into the window.
         """
+        if np.all(q_star >= lo) and np.all(q_star <= hi):
+            return q_star.copy()  # the goal is feasible this very cycle: take it
         dt = self.options.dt_s
         v_goal = np.zeros(self._nq)
         if state.q_goal is not None:
@@ -525,6 +566,14 @@ class RealTimeIk:
         # Iterate to the tight tolerance, accept (REACHABLE) within the acceptance one.
         tol_p, tol_r = opts.accept_position_m, opts.accept_rotation_rad
         converged = ep <= tol_p and er <= tol_r
+        if not converged and ep < opts.clamp_tolerance_m and er < opts.clamp_tolerance_rad:
+            # Close but held by the window: the greedy locks may have picked the wrong
+            # coordinates. An exact box-constrained Gauss-Newton settles it (rare path).
+            qb, itb, epb, erb = self._solve_boxed(q, target, lo, hi)
+            iters += itb
+            if epb + erb < ep + er:
+                q, ep, er = qb, epb, erb
+                converged = ep <= tol_p and er <= tol_r
         reseeded = False
         oracle: ReachCheck | None = None
         q_goal: FloatArray | None = None
@@ -584,6 +633,19 @@ class RealTimeIk:
         qd = (q - state.q) / opts.dt_s
         result = IkResult(verdict, q, qd, ep, er, iters, reseeded, tuple(reasons))
         return IkState(q=q, qd=qd, branch=state.branch, q_goal=q_goal), result
+
+
+def _spd_solve(A: FloatArray, b: FloatArray) -> FloatArray:
+    """``A⁻¹·b`` for the damped normal matrix (symmetric positive definite) by Cholesky.
+
+    LAPACK directly: ~1 µs against ~6 µs for ``np.linalg.solve`` at this size,
+    which matters at 250 Hz from Python. Falls back to a general solve when
+    ``A`` is not numerically positive definite (e.g. most coordinates locked).
+    """
+    _, x, info = _lapack.dposv(A, b)
+    if info != 0:
+        return np.asarray(np.linalg.lstsq(A, b, rcond=None)[0], dtype=np.float64)
+    return np.asarray(x, dtype=np.float64)
 
 
 def state_hold(state: IkState) -> IkState:
