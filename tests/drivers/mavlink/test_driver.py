@@ -91,9 +91,9 @@ def rig():
     driver = MavlinkDriver(cfg, bus, KEYS)
     driver.configure()
     host, port = driver.local_address
-    emu = FlightControllerEmulator(
-        FcEmulatorConfig(connection=f"udpout:{host}:{port}", seed=1), scripted("hover")
-    )
+    # Heartbeats at 5 Hz so a 0.6 s heartbeat timeout keeps the tests short yet unambiguous.
+    emu_cfg = FcEmulatorConfig(connection=f"udpout:{host}:{port}", seed=1).with_rates(heartbeat=5.0)
+    emu = FlightControllerEmulator(emu_cfg, scripted("hover"))
     driver.activate()
     emu.activate()
     try:
@@ -113,7 +113,9 @@ def test_every_stream_flows_stamped_on_the_gateway_clock(rig):
     col.wait(lambda: col.link and col.link[-1].clock_source == 2)  # TIMESYNC
     link = col.link[-1]
     assert link.system_id == 1 and link.timesync_rtt_us is not None
-    assert link.clock_offset_ns == pytest.approx(emu.start_ns - 42 * 10**9, abs=2_000_000)
+    # gateway − autopilot boot clock, within half the round trip of the sample used.
+    tolerance_ns = link.timesync_rtt_us * 500 + 100_000
+    assert link.clock_offset_ns == pytest.approx(emu.start_ns - 42 * 10**9, abs=tolerance_ns)
     col.wait(lambda: col.status and col.status[-1].rate_hz > 200)
     assert driver.state == LifecycleState.ACTIVE and driver.error == ""
 
