@@ -17,6 +17,7 @@ class Phase(IntEnum):
     MISSED_APPROACH = 7
     ABORT = 8
     HOLD = 9  # armed, holding position (e.g. search exhausted)
+    PREPARE = 10  # armed: the devices move to the scenario's start pose before the clock runs
 
 
 @dataclass(frozen=True, slots=True)
