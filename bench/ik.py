@@ -9,8 +9,10 @@
 * **ikpy** (what a Python user would reach for): the same chain (track +
   six axes + tool, built from the same parameters), on the same targets: a
   contiguous window of ticks at the fastest part of the run, warm-started
-  from its previous solution as ours is. ``speedup_vs_ikpy`` is the ratio of
-  medians on that window, in this run.
+  from its previous solution as ours is. On that window the two solve the
+  same blocks of 50 ticks in turn (ours replayed from the streamed states),
+  so that both see the same machine load while each runs warm, as in a loop;
+  ``speedup_vs_ikpy`` is the ratio of the two medians there.
 * **Stewart.** Closed-form IK (``leg_lengths``) and warm-started Newton–Raphson
   FK on a 250 Hz deck motion of the example lab hexapod.
 
@@ -32,6 +34,7 @@ import numpy as np
 
 from bench._stats import summary_us
 
+BLOCK = 50  # ticks per interleaved block (ours, then ikpy) in the side-by-side window
 DESCRIPTION = "robot IK per tick (+ checks), Stewart IK/FK, ikpy side by side (median, p99)"
 
 
@@ -126,6 +129,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     failures = 0
     err_p = np.zeros(n)
     err_r = np.zeros(n)
+    states: list[Any] = []
     for _ in range(max(1, args.repeat)):
         state = ik.seed(X[0], reference=ref)
         gc.collect()
@@ -133,7 +137,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         try:
             samples = []
             failures = 0
+            states = []
             for k in range(n):
+                states.append(state)  # immutable: kept to replay ticks beside ikpy
                 t0 = perf_ns()
                 state, res = ik.step(state, X[k])
                 samples.append(perf_ns() - t0)
@@ -161,6 +167,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     full = np.zeros(len(chain.links))
     full[1:8] = q_out[start - 1] if start > 0 else q_out[0]
     ikpy_ns: list[int] = []
+    ours_window: list[int] = []
     ikpy_err = 0.0
     ikpy_rot = 0.0
     with warnings.catch_warnings():
@@ -168,19 +175,29 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         gc.collect()
         gc.disable()
         try:
-            for k in window:
-                target = X[k]
-                t0 = perf_ns()
-                full = chain.inverse_kinematics_frame(
-                    target, initial_position=full, orientation_mode="all"
-                )
-                ikpy_ns.append(perf_ns() - t0)
-                got = model.fk_head(np.asarray(full[1:8], dtype=float))
-                ikpy_err = max(ikpy_err, float(np.linalg.norm(got[:3, 3] - target[:3, 3])))
-                ikpy_rot = max(ikpy_rot, _rot_err(got[:3, :3], target[:3, :3]))
+            # Interleaved in blocks of ticks: ours (replayed from the streamed states),
+            # then ikpy on the same block, so that both see the same machine load
+            # while each runs warm, as a loop does.
+            ticks = list(window)
+            for b in range(0, len(ticks), BLOCK):
+                block = ticks[b : b + BLOCK]
+                for k in block:
+                    t0 = perf_ns()
+                    ik.step(states[k], X[k])
+                    ours_window.append(perf_ns() - t0)
+                for k in block:
+                    target = X[k]
+                    t0 = perf_ns()
+                    full = chain.inverse_kinematics_frame(
+                        target, initial_position=full, orientation_mode="all"
+                    )
+                    ikpy_ns.append(perf_ns() - t0)
+                    got = model.fk_head(np.asarray(full[1:8], dtype=float))
+                    e = float(np.linalg.norm(got[:3, 3] - target[:3, 3]))
+                    ikpy_err = max(ikpy_err, e)
+                    ikpy_rot = max(ikpy_rot, _rot_err(got[:3, :3], target[:3, :3]))
         finally:
             gc.enable()
-    ours_window = [samples[k] for k in window]
     ours_med = float(np.median(ours_window))
     ikpy_med = float(np.median(ikpy_ns))
     out.update(summary_us(ikpy_ns, "ikpy"))

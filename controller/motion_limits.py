@@ -72,17 +72,21 @@ def step_window(
     """
     if not dt_s > 0.0:
         raise ValueError(f"dt_s must be > 0, got {dt_s}")
-    v_hi = np.minimum(speed_max, braking_speed_bound(upper - previous, accel_max, dt_s))
-    v_lo = np.maximum(-speed_max, -braking_speed_bound(previous - lower, accel_max, dt_s))
-    dv = accel_max * dt_s
+    # Inlined braking bounds (see braking_speed_bound): this runs every cycle.
+    a = accel_max
+    dt2 = dt_s * dt_s
+    up = np.maximum(upper - previous, 0.0)
+    dn = np.maximum(previous - lower, 0.0)
+    v_hi = np.minimum(speed_max, a * (np.sqrt(dt2 + 2.0 * up / a) - dt_s))
+    v_lo = np.maximum(-speed_max, -a * (np.sqrt(dt2 + 2.0 * dn / a) - dt_s))
+    dv = a * dt_s
     lo = np.minimum(np.maximum(previous_speed - dv, v_lo), v_hi)
     hi = np.minimum(np.maximum(previous_speed + dv, v_lo), v_hi)
-    low = previous + lo * dt_s
-    high = previous + hi * dt_s
     # Clip to the position limits, except on the side an axis is already beyond
-    # (an inconsistent start): there it comes back at the allowed speed, no jump.
-    low = np.where(previous < lower, low, np.maximum(low, lower))
-    high = np.where(previous > upper, high, np.minimum(high, upper))
+    # (an inconsistent start): there it comes back at the allowed speed, no jump
+    # (beyond a limit the braking bound is 0, so the window starts at ``previous``).
+    low = np.maximum(previous + lo * dt_s, np.minimum(lower, previous))
+    high = np.minimum(previous + hi * dt_s, np.maximum(upper, previous))
     low = np.minimum(low, high)  # rounding only: the windows are consistent by construction
     return np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
 

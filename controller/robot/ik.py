@@ -10,7 +10,7 @@ head H in R (robot base at track = 0):
    and acceleration limits (datasheet speeds; braking-aware, see
    :mod:`controller.motion_limits`).
 2. **Solve.** Damped least squares, warm-started from the previous command
-   extrapolated at its speed (``q + q̇·dt``):
+   extrapolated at its speed and acceleration (``q + q̇·dt + q̈·dt²/2``):
    ``dq = W⁻¹Jᵀ(JW⁻¹Jᵀ + λ²I)⁻¹e + N·z`` with ``e = log6(X_cur⁻¹·X_target)``
    (local frame), ``λ² = λ_max²·(1 − (σ_min/ε)²)`` when the smallest singular
    value σ_min of the weighted Jacobian falls below ε (damping grows near
@@ -41,7 +41,7 @@ function of (options, model, state, target) apart from Pinocchio's scratch data.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -130,6 +130,7 @@ class IkState:
     qd: FloatArray  # (nq,) m/s and rad/s
     branch: int  # OPW branch 0..7 (= RAPID cfx), kept for the whole motion
     q_goal: FloatArray | None = None  # last closed-form goal while catching up (else None)
+    qdd: FloatArray | None = None  # last command's acceleration, for the warm start
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -149,16 +150,16 @@ class IkResult:
     iterations: int
     reseeded: bool
     reasons: tuple[str, ...]
-    q_arm_rad: FloatArray = field(init=False)
-    track_m: float = field(init=False)
 
-    def __post_init__(self) -> None:
-        if self.q.size == 7:
-            object.__setattr__(self, "q_arm_rad", self.q[1:])
-            object.__setattr__(self, "track_m", float(self.q[0]))
-        else:
-            object.__setattr__(self, "q_arm_rad", self.q)
-            object.__setattr__(self, "track_m", 0.0)
+    @property
+    def q_arm_rad(self) -> FloatArray:
+        """A1..A6 (rad)."""
+        return self.q[1:] if self.q.size == 7 else self.q
+
+    @property
+    def track_m(self) -> float:
+        """The track position (m); 0 without a track."""
+        return float(self.q[0]) if self.q.size == 7 else 0.0
 
     @property
     def send(self) -> bool:
@@ -176,7 +177,7 @@ class ReachCheck:
 
 
 def _se3(X: FloatArray) -> pin.SE3:
-    return pin.SE3(np.ascontiguousarray(X[:3, :3]), np.ascontiguousarray(X[:3, 3]))
+    return pin.SE3(np.ascontiguousarray(X))  # from the 4×4 homogeneous matrix
 
 
 class RealTimeIk:
@@ -207,7 +208,11 @@ class RealTimeIk:
         self._winv = winv
         self._bounds = [self._branch_bounds(k) for k in range(8)]
         self._a2a3 = cfg.a2a3_limits
-        self._identity = np.eye(6)
+        dt = self.options.dt_s
+        # Distance from a bound beyond which braking never limits the speed
+        # (v·dt + v²/(2a) ≤ d at v = v_max): the window's fast path.
+        self._far = self._speed * dt + self._speed**2 / (2.0 * self._accel)
+        self._dv = self._accel * dt
         g = self._geom
         k = math.hypot(g.a2, g.c3)
         self._reach_sq = ((g.c2 - k) ** 2 * (1 - 1e-9), (g.c2 + k) ** 2 * (1 + 1e-9))
@@ -414,6 +419,7 @@ class RealTimeIk:
         lam2 = 1e-12
         ep = er = last_total = math.inf
         newly_locked = released = False
+        factor: tuple[FloatArray, FloatArray] | None = None
         it = 0
         for it in range(opts.max_iterations + 1):
             pin.computeJointJacobians(model, data, q)  # forward kinematics included
@@ -434,40 +440,60 @@ class RealTimeIk:
                 # step now points back inside the window are free again (active-set step).
                 winv = self._winv.copy()
                 released = True
+                factor = None
             last_total = total
             newly_locked = False
-            J = pin.getFrameJacobian(model, data, fid, _LOCAL)
-            JW = J * winv
-            A = JW @ J.T
-            if it == 0:
-                w, _, _ = _lapack.dsyev(A, compute_v=0)
-                smin2 = float(w[0])
-                eps2 = opts.sigma_threshold**2
-                lam2 = 1e-12
-                if smin2 < eps2:
-                    lam2 += opts.damping_max**2 * (1.0 - max(smin2, 0.0) / eps2)
-            A += lam2 * self._identity
-            if track and opts.posture_gain > 0.0 and winv[0] > 0.0:
-                # Posture request kept inside half the track's window, so that it
-                # steers the redundancy without pinning the track at a bound.
-                z0 = min(
-                    max(opts.posture_gain * (s_pref - q[0]), 0.5 * (lo[0] - q[0])),
-                    0.5 * (hi[0] - q[0]),
-                )
-                rhs = np.empty((6, 2))
-                rhs[:, 0] = err
-                rhs[:, 1] = J[:, 0] * z0
-                x = _spd_solve(A, rhs)
-                dq = JW.T @ (x[:, 0] - x[:, 1])
-                dq[0] += z0
-            else:
-                dq = JW.T @ _spd_solve(A, err)
+            chord = False
+            if factor is not None:
+                # Chord step: the previous Jacobian and its Cholesky factor (same locks).
+                # From a 250 Hz warm start the error is already ~1e-10 here, so the
+                # linear rate of the chord method is ample, at a fraction of the cost.
+                c, JW = factor
+                x1, info = _lapack.dpotrs(c, err)
+                chord = info == 0
+                if chord:
+                    dq = JW.T @ x1
+            if not chord:
+                J = pin.getFrameJacobian(model, data, fid, _LOCAL)
+                JW = J * winv
+                A = JW @ J.T
+                if it == 0:
+                    w, _, _ = _lapack.dsyev(A, compute_v=0)
+                    smin2 = float(w[0])
+                    eps2 = opts.sigma_threshold**2
+                    lam2 = 1e-12
+                    if smin2 < eps2:
+                        lam2 += opts.damping_max**2 * (1.0 - max(smin2, 0.0) / eps2)
+                A.flat[::7] += lam2  # the diagonal
+                if track and it == 0 and opts.posture_gain > 0.0 and winv[0] > 0.0:
+                    # Posture request kept inside half the track's window, so that it
+                    # steers the redundancy without pinning the track at a bound; on
+                    # the first step only (later steps are pure Newton on the task).
+                    z0 = min(
+                        max(opts.posture_gain * (s_pref - q[0]), 0.5 * (lo[0] - q[0])),
+                        0.5 * (hi[0] - q[0]),
+                    )
+                    rhs = np.empty((6, 2))
+                    rhs[:, 0] = err
+                    rhs[:, 1] = J[:, 0] * z0
+                    c, x, info = _lapack.dposv(A, rhs)
+                    if info != 0:
+                        x = np.linalg.lstsq(A, rhs, rcond=None)[0]
+                    dq = JW.T @ (x[:, 0] - x[:, 1])
+                    dq[0] += z0
+                else:
+                    c, x, info = _lapack.dposv(A, err)
+                    if info != 0:
+                        x = np.linalg.lstsq(A, err, rcond=None)[0]
+                    dq = JW.T @ x
+                factor = (c, JW) if info == 0 else None
             qn = q + dq
             out = (qn < lo) | (qn > hi)
             if out.any():
                 qn = np.minimum(np.maximum(qn, lo), hi)
                 newly_locked = bool(np.any(winv[out] > 0.0))
                 winv[out] = 0.0  # locked at its bound for the rest of this cycle
+                factor = None  # the locks changed: a fresh Jacobian next step
             q = qn
         return q, it, ep, er
 
@@ -500,6 +526,18 @@ class RealTimeIk:
             step = _lsq_linear(J, err, bounds=(lb, ub + 1e-300), method="bvls").x
             q = np.minimum(np.maximum(q + step, lo), hi)
         return q, it, ep, er
+
+    def _window(
+        self, state: IkState, blo: FloatArray, bhi: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """:func:`step_window`, with a fast path when every axis is far from its bounds."""
+        q = state.q
+        if (np.minimum(q - blo, bhi - q) >= self._far).all():
+            dt = self.options.dt_s
+            low = q + np.maximum(state.qd - self._dv, -self._speed) * dt
+            high = q + np.minimum(state.qd + self._dv, self._speed) * dt
+            return np.minimum(low, high), high
+        return step_window(q, state.qd, self.options.dt_s, blo, bhi, self._speed, self._accel)
 
     def _reconfiguration(self, q_star: FloatArray, q_now: FloatArray) -> str | None:
         """Why reaching ``q_star`` from ``q_now`` is a reconfiguration, not a catch-up (or None).
@@ -554,14 +592,18 @@ class RealTimeIk:
         """One cycle: the command towards ``X_RH`` (4×4, head in R) and the next state."""
         opts = self.options
         X = np.asarray(X_RH, dtype=np.float64)
-        if X.shape != (4, 4) or not np.all(np.isfinite(X)):
+        if X.shape != (4, 4) or not math.isfinite(float(X.sum())):  # NaN/inf anywhere
             return state_hold(state), _unreachable(state, ("target pose is not finite",))
         target = _se3(X)
         blo, bhi = self._bounds[state.branch]
-        lo, hi = step_window(state.q, state.qd, opts.dt_s, blo, bhi, self._speed, self._accel)
+        lo, hi = self._window(state, blo, bhi)
         s_pref = self.preferred_track(X)
-        # Warm start: the previous command extrapolated at its speed (second order at 250 Hz).
-        q0 = np.minimum(np.maximum(state.q + state.qd * opts.dt_s, lo), hi)
+        # Warm start: the previous command extrapolated at its speed and acceleration.
+        dt = opts.dt_s
+        pred = state.q + state.qd * dt
+        if state.qdd is not None:
+            pred += (0.5 * dt * dt) * state.qdd
+        q0 = np.minimum(np.maximum(pred, lo), hi)
         q, iters, ep, er = self._solve(q0, target, lo, hi, s_pref)
         # Iterate to the tight tolerance, accept (REACHABLE) within the acceptance one.
         tol_p, tol_r = opts.accept_position_m, opts.accept_rotation_rad
@@ -632,20 +674,8 @@ class RealTimeIk:
                 return state_hold(state), _unreachable(state, tuple(reasons), ep, er, iters)
         qd = (q - state.q) / opts.dt_s
         result = IkResult(verdict, q, qd, ep, er, iters, reseeded, tuple(reasons))
-        return IkState(q=q, qd=qd, branch=state.branch, q_goal=q_goal), result
-
-
-def _spd_solve(A: FloatArray, b: FloatArray) -> FloatArray:
-    """``A⁻¹·b`` for the damped normal matrix (symmetric positive definite) by Cholesky.
-
-    LAPACK directly: ~1 µs against ~6 µs for ``np.linalg.solve`` at this size,
-    which matters at 250 Hz from Python. Falls back to a general solve when
-    ``A`` is not numerically positive definite (e.g. most coordinates locked).
-    """
-    _, x, info = _lapack.dposv(A, b)
-    if info != 0:
-        return np.asarray(np.linalg.lstsq(A, b, rcond=None)[0], dtype=np.float64)
-    return np.asarray(x, dtype=np.float64)
+        qdd = (qd - state.qd) / opts.dt_s
+        return IkState(q=q, qd=qd, branch=state.branch, q_goal=q_goal, qdd=qdd), result
 
 
 def state_hold(state: IkState) -> IkState:

@@ -151,8 +151,12 @@ def branch_of(geom: OpwGeometry, q: ArrayLike) -> int:
     the arm's plane); elbow: 0 when ``sin(θ3 + atan2(a2, c3)) ≥ 0`` (one side
     of the stretched arm); wrist: 0 when ``sin θ5 ≥ 0``.
     """
-    th = _theta(geom, np.asarray(q, dtype=np.float64))
-    t2, t3, t5 = float(th[1]), float(th[2]), float(th[4])
+    # Scalar arithmetic: this runs every cycle (the branch check of the IK).
+    sg, off = geom.signs, geom.offsets
+    qa = np.asarray(q, dtype=np.float64)
+    t2 = sg[1] * float(qa[1]) - off[1]
+    t3 = sg[2] * float(qa[2]) - off[2]
+    t5 = sg[4] * float(qa[4]) - off[4]
     psi = math.atan2(geom.a2, geom.c3)
     k = math.hypot(geom.a2, geom.c3)
     # Horizontal reach of the wrist centre along the arm's plane, from A1.
