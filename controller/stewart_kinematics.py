@@ -171,6 +171,10 @@ class StewartGeometry:
     b_D: FloatArray = field(init=False, repr=False)  # (6, 3) platform joints in D
     base_axis_P: FloatArray = field(init=False, repr=False)  # (6, 3) unit leg dirs at neutral
     platform_axis_D: FloatArray = field(init=False, repr=False)  # same, in D
+    # (lower, upper, speed, accel) per leg, for the limiter (built once)
+    leg_limit_arrays: tuple[FloatArray, FloatArray, FloatArray, FloatArray] = field(
+        init=False, repr=False
+    )
 
     def __post_init__(self) -> None:
         problems = []
@@ -219,6 +223,11 @@ class StewartGeometry:
                 "check neutral_height_m and the radii"
             )
         u0 = l0 / L0[:, None]
+        six = np.ones(6)
+        limits = tuple(six * v for v in (lo, hi, self.leg_speed_max_mps, self.leg_accel_max_mps2))
+        for arr in limits:
+            arr.setflags(write=False)
+        object.__setattr__(self, "leg_limit_arrays", limits)
         for name, value in (
             ("a_P", a_P),
             ("b_D", b_D),
@@ -516,6 +525,27 @@ def _pose_figures(geom: StewartGeometry, p: FloatArray, R: FloatArray) -> _PoseF
     )
 
 
+def _pose_figure_single(geom: StewartGeometry, p: FloatArray, R: FloatArray) -> _PoseFigures:
+    """:func:`_pose_figures` for one pose, without the batch machinery (every cycle)."""
+    Rb = geom.b_D @ R.T
+    lv = Rb + (p - geom.a_P)
+    length = np.sqrt(np.einsum("ij,ij->i", lv, lv))
+    u = lv / length[:, None]
+    cos_b = np.einsum("ij,ij->i", u, geom.base_axis_P)
+    cos_p = np.einsum("ij,ij->i", u @ R, geom.platform_axis_D)
+    Js = np.empty((6, 6))
+    Js[:, :3] = u
+    Js[:, 3:] = _cross_rows(Rb, u) / geom.platform_radius_m
+    _, sv, _, info = _lapack.dgesdd(Js, compute_uv=0)
+    cond = float(sv[0] / sv[-1]) if info == 0 and sv[-1] > 0.0 else math.inf
+    return _PoseFigures(
+        length=length[None, :],
+        cone_base=np.arccos(np.clip(cos_b, -1.0, 1.0))[None, :],
+        cone_platform=np.arccos(np.clip(cos_p, -1.0, 1.0))[None, :],
+        condition=np.array([cond]),
+    )
+
+
 def _pose_failures(geom: StewartGeometry, f: _PoseFigures) -> NDArray[np.bool_]:
     """(N,) mask of poses failing stroke, cone or conditioning (NaN fails)."""
     length = f.length
@@ -574,7 +604,7 @@ def check_pose(geom: StewartGeometry, p_PD: ArrayLike, R_PD: ArrayLike) -> Stewa
         return StewartCheck(
             Verdict.UNREACHABLE, ("pose is not finite",), nan6, -math.inf, nan6, nan6, math.inf
         )
-    f = _pose_figures(geom, p, R)
+    f = _pose_figure_single(geom, p[0], R[0])
     length = f.length[0]
     margin = float(np.min(np.minimum(length - geom.stroke_lower_m, geom.stroke_upper_m - length)))
     reasons = _pose_reasons(geom, f, 0) if _pose_failures(geom, f)[0] else []
@@ -708,16 +738,16 @@ def limit_leg_step(
     target = np.asarray(target_lengths_m, dtype=np.float64)
     if target.shape != (6,) or not np.all(np.isfinite(target)):
         raise ValueError(f"target lengths must be six finite values, got {target!r}")
-    six = np.ones(6)
+    lower, upper, speed, accel = geom.leg_limit_arrays
     step = limit_step(
         target,
         np.asarray(prev_lengths_m, dtype=np.float64),
         np.asarray(prev_speeds_mps, dtype=np.float64),
         dt_s,
-        six * geom.stroke_lower_m,
-        six * geom.stroke_upper_m,
-        six * geom.leg_speed_max_mps,
-        six * geom.leg_accel_max_mps2,
+        lower,
+        upper,
+        speed,
+        accel,
         tol=1e-9,
     )
     reasons = tuple(

@@ -394,3 +394,15 @@ def test_limiter_passes_feasible_requests_unchanged() -> None:
     np.testing.assert_allclose(step.lengths_m, L0 + 1e-5)
     with pytest.raises(ValueError, match="finite"):
         limit_leg_step(GEOM, [math.nan] * 6, L0, np.zeros(6), DT)
+
+
+def test_single_pose_check_matches_the_vectorised_one() -> None:
+    rng = np.random.default_rng(13)
+    p, R = random_poses(rng, 200, scale=1.5)
+    traj = check_trajectory(GEOM, p, R, DT)
+    for i in range(200):
+        single = check_pose(GEOM, p[i], R[i])
+        np.testing.assert_allclose(single.lengths_m, traj.lengths_m[i], atol=1e-14)
+        pose_failed = not single.ok
+        # The trajectory also checks speed/acceleration; a pose failure must show there too.
+        assert not pose_failed or traj.failed[i]
