@@ -1,0 +1,184 @@
+"""Recorder: MCAP round trip (JSON + JSON schema per type), bounded queue, crash safety."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from gateway.recorder import (
+    Recorder,
+    json_schema,
+    read_recording,
+    recording_metadata,
+    to_json,
+)
+from hilmsg.bus import InMemoryBus
+from hilmsg.codec import registered_types
+from hilmsg.health import DeviceHealth, HealthState
+from hilmsg.keys import Keys
+from hilmsg.loop import LoopState
+from hilmsg.mission import MissionEvent, Phase
+from tests.gateway.fake_cell import health, loop_state
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _wait(pred, timeout=5.0) -> None:
+    end = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > end:
+            raise AssertionError("timed out")
+        time.sleep(0.01)
+
+
+def test_every_message_type_has_a_schema_and_json_form() -> None:
+    for cls in registered_types().values():
+        schema = json_schema(cls)
+        assert schema["title"] == cls.schema()
+        assert set(schema["required"]) == set(schema["properties"])
+    doc = json.loads(to_json(loop_state(3, t=0.5)))
+    assert doc["phase"] == "APPROACH" and doc["p_WD_m"] == [2.6, 23.0, 1.655]
+    assert json.loads(to_json(health("robot")))["state"] == "OK"
+
+
+def test_non_finite_floats_become_null() -> None:
+    from dataclasses import replace
+
+    msg = replace(loop_state(1), lateness_us=float("nan"), p_WB_m=(float("inf"), 0.0, 1.0))
+    doc = json.loads(to_json(msg))
+    assert doc["lateness_us"] is None and doc["p_WB_m"] == [None, 0.0, 1.0]
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    keys = Keys("lab")
+    bus = InMemoryBus()
+    closed: list[Path] = []
+    rec = Recorder(bus, keys, tmp_path, flush_period_s=0.1, on_closed=closed.append)
+    bus.publisher(keys.loop_state, LoopState).put(loop_state(0))  # before start: not recorded
+    run_dir = rec.start("paper run")
+    assert run_dir.parent == tmp_path and run_dir.name.endswith("-paper-run")
+    states = bus.publisher(keys.loop_state, LoopState)
+    for i in range(100):
+        states.put(loop_state(i, t=i * 0.004))
+    bus.publisher(keys.health("robot"), DeviceHealth).put(health("robot", HealthState.FAULT, "x"))
+    ev = MissionEvent(
+        stamp_ns=5, seq=1, t_s=1.0, from_phase=Phase.IDLE, to_phase=Phase.SEARCH, reason="armed"
+    )
+    bus.publisher(keys.mission_events, MissionEvent).put(ev)
+    bus.deliver(keys.key("garbage"), b"\x00\x01not a message")
+    bus.deliver("elsewhere/other/cell", loop_state(0).encode())  # another prefix: not ours
+    assert rec.stop() == run_dir
+    rec.close()
+    assert closed == [run_dir]
+
+    path = run_dir / "recording.mcap"
+    msgs = list(read_recording(path))
+    assert len(msgs) == 103
+    loop = [m for m in msgs if m.topic == "hil/lab/loop/state"]
+    assert [m.data["seq"] for m in loop] == list(range(100))
+    assert loop[0].schema == "hil.LoopState.v1" and loop[5].data["phase"] == "APPROACH"
+    assert all(a.log_time_ns <= b.log_time_ns for a, b in itertools.pairwise(loop))
+    assert abs(loop[0].log_time_ns / 1e9 - time.time()) < 60  # log time on the Unix epoch
+    (h,) = (m for m in msgs if m.topic == "hil/lab/health/robot")
+    assert h.data["state"] == "FAULT" and h.schema == "hil.DeviceHealth.v1"
+    (e,) = (m for m in msgs if m.topic == "hil/lab/mission/events")
+    assert e.data["to_phase"] == "SEARCH" and e.data["reason"] == "armed"
+    (g,) = (m for m in msgs if m.topic == "hil/lab/garbage")
+    assert g.schema == "" and g.data == b"\x00\x01not a message"
+    meta = recording_metadata(path)
+    assert meta["cell"] == "lab" and meta["label"] == "paper run"
+    assert int(meta["monotonic_to_unix_ns"]) > 0
+
+    # A finished file has its summary: mcap's own seeking reader (what Foxglove uses) reads it.
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == 103
+        schemas = {s.name: json.loads(s.data) for s in summary.schemas.values()}
+        assert schemas["hil.LoopState.v1"]["properties"]["phase"]["enum"][0] == "IDLE"
+        assert {c.message_encoding for c in summary.channels.values()} == {
+            "json",
+            "application/octet-stream",
+        }
+
+
+def test_one_recording_per_run(tmp_path: Path) -> None:
+    keys = Keys("lab")
+    bus = InMemoryBus()
+    rec = Recorder(bus, keys, tmp_path, flush_period_s=0.1)
+    pub = bus.publisher(keys.loop_state, LoopState)
+    first = rec.start("a")
+    pub.put(loop_state(1))
+    second = rec.start("a")  # a new run closes the previous one
+    pub.put(loop_state(2))
+    rec.close()
+    assert first != second
+    assert [m.data["seq"] for m in read_recording(first / "recording.mcap")] == [1]
+    assert [m.data["seq"] for m in read_recording(second / "recording.mcap")] == [2]
+    assert rec.stats().errors == 0
+
+
+def test_full_queue_drops_and_counts_without_blocking(tmp_path: Path) -> None:
+    rec = Recorder(InMemoryBus(), Keys("lab"), tmp_path, queue_size=10)
+    rec._active = True  # the writer thread is not started: nothing drains the queue
+    t0 = time.perf_counter()
+    for i in range(25):
+        rec._on_sample("hil/lab/x", b"%d" % i, i)
+    assert time.perf_counter() - t0 < 0.05
+    assert rec.stats().dropped == 15 and rec.stats().queue_depth == 10
+
+
+@pytest.mark.integration
+def test_sigkill_loses_at_most_the_flush_period(tmp_path: Path) -> None:
+    period = 0.3
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    child = subprocess.Popen(
+        [sys.executable, "-m", "tests.gateway.recorder_child", str(tmp_path), str(period)],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        assert child.stdout is not None
+        line = child.stdout.readline()
+        assert line.startswith("ready "), line
+        path = Path(line.split(" ", 1)[1].strip())
+        published: list[tuple[int, int]] = []
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:
+            parts = child.stdout.readline().split()
+            if parts and parts[0] == "pub":
+                published.append((int(parts[1]), int(parts[2])))
+        kill_ns = time.monotonic_ns()
+        child.send_signal(signal.SIGKILL)
+        child.wait(5)
+        for rest in child.stdout:
+            parts = rest.split()
+            if parts and parts[0] == "pub":
+                published.append((int(parts[1]), int(parts[2])))
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait(5)
+        if child.stdout is not None:
+            child.stdout.close()
+    seqs = [m.data["seq"] for m in read_recording(path)]
+    assert seqs, "nothing on disk"
+    assert seqs == list(range(len(seqs))), "a gap inside what was kept"
+    # Everything published more than one flush period (plus scheduling slack) before the kill
+    # is on disk.
+    slack_ns = int((period + 0.25) * 1e9)
+    must_have = max(s for s, t in published if t <= kill_ns - slack_ns)
+    assert seqs[-1] >= must_have, (seqs[-1], must_have)
