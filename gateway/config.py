@@ -147,7 +147,9 @@ class LoopSection(_Model):
     physics_substeps: int = Field(4, ge=1, le=20)
     spin_us: float = Field(300.0, ge=0.0, le=2000.0)  # sleep to deadline − spin, then spin
     realtime: bool = False  # SCHED_FIFO if permitted (falls back with a message)
-    overrun_abort: int = Field(25, ge=1)  # consecutive missed deadlines that abort the mission
+    # Consecutive missed periods that abort the mission (50 = 0.2 s without targets: the
+    # drivers have held since their own 20 ms staleness limit).
+    overrun_abort: int = Field(50, ge=1)
     ideal_sensors: bool = False  # fly on the vehicle model's truth (no estimator)
 
 
@@ -165,6 +167,12 @@ class RobotSection(_Model):
     pedestal: Pose = Pose()  # X_BR
     tool: Pose = Pose()  # X_FH: flange → sensor head
     joint_margin_deg: float = Field(2.0, ge=0.0, le=15.0)
+    # ABB publishes no accelerations: the IK (and the EGM driver's defaults,
+    # drivers/abb_egm/limits.py) take full speed in this time: A1 75 °/s → 300 °/s².
+    accel_ramp_s: float = Field(0.25, gt=0.05, le=5.0)
+    # Where the emulated robot starts (A1..A6 in degrees, the track in m).
+    home_deg: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 30.0, 0.0)
+    home_track_m: float = 1.0
 
 
 class StewartSection(_Model):
@@ -172,7 +180,7 @@ class StewartSection(_Model):
     geometry: Literal["example_lab"] = "example_lab"
     base: Pose = Pose()  # X_CP: platform base in the cell
     controller_host: str = LOOPBACK
-    controller_port: Port = 0  # 0: chosen at start (emulated cell)
+    controller_port: Port = 7410  # the platform controller's UDP port (HSP v1)
     rate_hz: float = Field(250.0, ge=60.0, le=1000.0)
 
 
@@ -185,7 +193,7 @@ class MavlinkSection(_Model):
 
 
 class MappingSection(_Model):
-    """World W → cell C: p_C = R_CW·(s·p_W) + p_CW."""
+    """World W → cell C: p_C = R_CW·(s·p_W) + p_CW (lengths scaled, time real)."""
 
     world: Pose = Pose()  # X_CW
     scale: float = Field(1.0, gt=0.0, le=10.0)

@@ -1,0 +1,67 @@
+"""The emulated cell's configuration from the cell file (the composition of sim_backends.cell)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+from drivers.abb_egm.limits import JointLimits
+from drivers.mavlink.codec import FrameContext
+from gateway.cell import CellGeometry
+from gateway.config import CellConfig
+from hilmsg.errors import ConfigError
+from sim_backends.abb_robot.emulator import RobotEmulatorConfig
+from sim_backends.abb_robot.model import MotionParams
+from sim_backends.cell.emulator import CellEmulatorConfig
+from sim_backends.flight_controller.emulator import FcEmulatorConfig
+from sim_backends.stewart.emulator import EmulatorConfig
+
+
+def udp_port_of(connection: str) -> int:
+    """The port of a pymavlink-style ``udpin:HOST:PORT`` connection string."""
+    try:
+        kind, _host, port = connection.split(":")
+    except ValueError:
+        raise ConfigError(f"MAVLink connection {connection!r}: expected udpin:HOST:PORT") from None
+    if kind != "udpin":
+        raise ConfigError(
+            f"MAVLink connection {connection!r}: the emulated FC needs the driver on udpin:"
+        )
+    return int(port)
+
+
+def cell_emulator_config(cfg: CellConfig, geom: CellGeometry, seed: int = 0) -> CellEmulatorConfig:
+    r = cfg.robot
+    lo, hi = r.track_travel_m
+    limits = replace(
+        JointLimits(),
+        track_min_m=lo,
+        track_max_m=hi,
+        track_speed_mps=r.track_speed_mps,
+        track_accel_mps2=r.track_accel_mps2,
+    )
+    # The RAPID arguments of docs/egm for streaming: \MaxSpeedDeviation at the axes'
+    # own speeds (not ABB's 1 °/s default), \NoWaitCond with a long \CondTime (the
+    # motion ends on EGMStop, not on convergence), \CommTimeout 1 s.
+    motion = MotionParams(
+        max_speed_deviation_rad_s=math.radians(190.0),
+        max_speed_deviation_mps=2.0,
+        cond_time_s=1e6,
+        comm_timeout_s=1.0,
+    )
+    robot = RobotEmulatorConfig(
+        motion=motion,
+        sensor_host=r.egm_bind,
+        sensor_port=r.egm_port,
+        has_track=r.track,
+        limits=limits,
+        initial_joints_rad=tuple(math.radians(a) for a in r.home_deg),  # type: ignore[arg-type]
+        initial_track_m=r.home_track_m,
+    )
+    stewart = EmulatorConfig(host=cfg.stewart.controller_host, port=cfg.stewart.controller_port)
+    fc = FcEmulatorConfig(
+        connection=f"udpout:127.0.0.1:{udp_port_of(cfg.mavlink.connection)}",
+        seed=seed,
+        frame=FrameContext(),
+    )
+    return CellEmulatorConfig(robot=robot, stewart=stewart, fc=fc, X_CP=geom.mapping.X_CP)

@@ -1,0 +1,659 @@
+"""The loop process: one fixed-rate cycle that flies the simulated vehicle through the cell.
+
+Each cycle (250 Hz by default, one EGM cycle)::
+
+    commands → flight (reference, backstepping, vehicle model RK4) → X_WB, X_WD
+      → world→cell mapping, deck allocation → robot IK · Stewart IK → checks
+      → RobotJointTarget, StewartLegTarget, LoopState (+ LoopStatus, events)
+
+Modes of the loop (the mission phase is published with them):
+
+=========  =================================================================
+IDLE       disarmed. The robot is held where it is; the platform holds.
+PREPARE    armed: both devices move to the scenario's start (a joint-space
+           minimum-jerk move within half the datasheet speeds), then the
+           scenario clock starts.
+FLYING     the scenario runs: the phases of the approach.
+ABORTED    the robot holds (the driver ramps to rest), the platform parks.
+           Only RESET leaves it.
+DONE       the scenario's time is over: both devices hold; disarmed.
+=========  =================================================================
+
+Safety in the loop (the drivers check again): a robot target whose IK
+verdict is UNREACHABLE is never sent (the robot is told to hold) and
+aborts the mission; a platform pose that fails its check is never sent and
+aborts; repeated missed deadlines abort. Inputs are latched from the bus
+(newest feedback; commands queued), never waited for.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from controller.backstepping import Backstepping, ControllerState, Measured, Reference
+from controller.cell_mapping import allocate_deck, check_scenario
+from controller.closed_loop import simulate
+from controller.params import PAPER_VEHICLE
+from controller.planner import Quintic1D, RelativeApproach
+from controller.robot.ik import IkState, RealTimeIk
+from controller.scenario import BUILTIN, FlightScenario
+from controller.stewart_kinematics import check_pose, leg_lengths, rotation_from_rpy
+from controller.vehicle import Idx, VehicleModel, euler_rates
+from gateway.cell import CellGeometry
+from gateway.config import CellConfig
+from gateway.rt import CycleStats
+from hilmsg.bus import Bus
+from hilmsg.command import CommandKind, MissionCommand
+from hilmsg.errors import ConfigError
+from hilmsg.keys import Keys
+from hilmsg.loop import LoopState, LoopStatus
+from hilmsg.mission import MissionEvent, Phase
+from hilmsg.robot import RobotFeedback, RobotJointTarget, Verdict
+from hilmsg.stewart import StewartCommand, StewartFeedback, StewartLegTarget
+
+log = logging.getLogger("hilgw.loop")
+
+Vec3 = tuple[float, float, float]
+ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+class Mode(Enum):
+    IDLE = "idle"
+    PREPARE = "prepare"
+    FLYING = "flying"
+    ABORTED = "aborted"
+    DONE = "done"
+
+
+def pose(p: Vec3 | np.ndarray, rpy: Vec3 | np.ndarray) -> np.ndarray:
+    X = np.eye(4)
+    X[:3, :3] = rotation_from_rpy(float(rpy[0]), float(rpy[1]), float(rpy[2]))
+    X[:3, 3] = p
+    return X
+
+
+@dataclass
+class PreparedScenario:
+    """A selected scenario with its nominal run and the verdict of the reachability check."""
+
+    scenario: FlightScenario
+    check_text: str = "checking"  # "" when reachable
+    q_start: np.ndarray | None = None  # robot coordinates [track?, A1..A6] at t = 0
+    lengths_start: np.ndarray | None = None
+    done: threading.Event = field(default_factory=threading.Event)
+
+
+def nominal_poses(
+    scenario: FlightScenario, dt_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, X_WB, X_WD) of the scenario flown on simulated time with ideal devices."""
+    trace = simulate(scenario)
+    step = max(1, round(dt_s / 0.004))
+    d = trace.data[::step]
+    t = d[:, 0]
+    XB = np.array(
+        [pose(row[1:4], row[7:10]) for row in d],
+    )
+    XD = np.array([_deck_pose(scenario, float(ti)) for ti in t])
+    return t, XB, XD
+
+
+def _deck_pose(scenario: FlightScenario, t: float) -> np.ndarray:
+    s = scenario.deck.state(t)
+    return pose(s.p, s.rpy)
+
+
+class IdealFlight:
+    """The flight stage on the vehicle model's own state (ideal knowledge).
+
+    The reference chases the deck in the deck's frame (:class:`RelativeApproach`);
+    the phase is APPROACH until contact, TOUCHDOWN at contact, then FOLLOW.
+    """
+
+    contact_radius_m = 0.03
+
+    def __init__(self, scenario: FlightScenario, dt_world_s: float, substeps: int) -> None:
+        self.scenario = scenario
+        self.model = VehicleModel.from_params(PAPER_VEHICLE)
+        self.law = Backstepping(PAPER_VEHICLE)
+        self.dt = dt_world_s
+        self.h = dt_world_s / substeps
+        self.substeps = substeps
+        self.x = self.model.hover_state(scenario.start_p_W, scenario.start_yaw_rad)
+        (mp, mv, _ma) = scenario.deck.mean(0.0)
+        sp = scenario.start_p_W
+        self.approach = RelativeApproach(
+            0.0,
+            (sp[0] - mp[0], sp[1] - mp[1], sp[2] - mp[2]),
+            (-mv[0], -mv[1], -mv[2]),
+            scenario.approach_duration_s,
+            final_offset=(0.0, 0.0, scenario.contact_offset_m),
+        )
+        self.cstate = ControllerState()
+        self.w_cmd = np.array(self.x[12:16])
+        self.wind = np.zeros(3)
+        self.phase = Phase.APPROACH
+        self.p_ref: Vec3 = sp
+        self.u = (0.0, 0.0, 0.0, 0.0)
+
+    def step(self, t: float) -> list[tuple[Phase, Phase, str]]:
+        """Advance the vehicle by one period from scenario time ``t``; returns transitions."""
+        sc = self.scenario
+        deck = sc.deck
+        ref_p, ref_v, ref_a = self.approach.eval(t, deck.mean(t), deck.oscillation(t))
+        xs = self.x.tolist()
+        phi, theta = xs[Idx.PHI], xs[Idx.THETA]
+        meas = Measured(
+            (xs[0], xs[1], xs[2]),
+            (xs[3], xs[4], xs[5]),
+            (phi, theta, xs[Idx.PSI]),
+            euler_rates(phi, theta, xs[9], xs[10], xs[11]),
+            -xs[12] + xs[13] - xs[14] + xs[15],
+        )
+        self.cstate, out = self.law.step(
+            meas, Reference(ref_p, ref_v, ref_a, sc.start_yaw_rad), self.cstate, self.dt
+        )
+        self.p_ref = ref_p
+        self.u = out.u
+        if not sc.wind.calm:
+            self.wind[:] = sc.wind.at(t)
+        self.w_cmd[:] = out.rotor_cmd
+        self.model.advance_in_place(self.x, self.w_cmd, self.wind, self.h, self.substeps)
+        events: list[tuple[Phase, Phase, str]] = []
+        d = deck.state(t)
+        gap = math.dist(xs[0:3], (d.p[0], d.p[1], d.p[2] + sc.contact_offset_m))
+        if self.phase == Phase.APPROACH and t >= sc.approach_duration_s - 1e-9:
+            if gap <= self.contact_radius_m:
+                events.append((Phase.APPROACH, Phase.TOUCHDOWN, f"contact: {gap * 100:.1f} cm"))
+                self.phase = Phase.TOUCHDOWN
+        elif self.phase == Phase.TOUCHDOWN:
+            events.append((Phase.TOUCHDOWN, Phase.FOLLOW, "synchronised with the deck"))
+            self.phase = Phase.FOLLOW
+        return events
+
+
+class CellLoop:
+    """One cycle of the loop (:meth:`cycle`), on an injected clock; the bus is the caller's.
+
+    Everything the cycle reads is latched by bus callbacks (newest feedback,
+    queued commands); the cycle never blocks.
+    """
+
+    status_period_s = 0.2
+    max_catch_up = 5  # periods a late cycle makes up for; beyond, the trajectory slips
+    start_tolerance_rad = math.radians(0.2)  # (and 3.5 mm of track) to start the clock
+    start_timeout_s = 5.0
+
+    def __init__(
+        self,
+        cfg: CellConfig,
+        geom: CellGeometry,
+        bus: Bus,
+        scenarios: Callable[[str], FlightScenario] | None = None,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self.cfg = cfg
+        self.geom = geom
+        self.bus = bus
+        self.keys = Keys(cfg.cell.name)
+        self.clock_ns = clock_ns
+        self.scenarios = scenarios or _builtin_scenario
+        self.dt = geom.dt_s
+        self.ik: RealTimeIk = geom.new_ik()
+        k = self.keys
+        self.robot_fb = bus.latest(k.robot_feedback, RobotFeedback)
+        self.stewart_fb = bus.latest(k.stewart_feedback, StewartFeedback)
+        self._commands: deque[MissionCommand] = deque(maxlen=64)
+        bus.subscribe(k.mission_command, MissionCommand, lambda m, _t: self._commands.append(m))
+        self._robot_pub = bus.publisher(k.robot_joint_targets, RobotJointTarget)
+        self._stewart_pub = bus.publisher(k.stewart_leg_targets, StewartLegTarget)
+        self._state_pub = bus.publisher(k.loop_state, LoopState)
+        self._status_pub = bus.publisher(k.loop_status, LoopStatus)
+        self._event_pub = bus.publisher(k.mission_events, MissionEvent)
+        self.stats = CycleStats(rate_hz=cfg.loop.rate_hz)
+
+        self.mode = Mode.IDLE
+        self.phase = Phase.IDLE
+        self.armed = False
+        self.detail = "disarmed"
+        self.prepared: PreparedScenario | None = None
+        self.flight: IdealFlight | None = None
+        self.t_s = 0.0
+        self.ik_state: IkState | None = None
+        self.command_seq = 0
+        self.last_refusal = ""
+        self.robot_verdict = Verdict.REACHABLE
+        self.stewart_verdict = Verdict.REACHABLE
+        self._seq = {"robot": 0, "stewart": 0, "state": 0, "status": 0, "event": 0}
+        self._last_status_ns = 0
+        self._prev_lengths: np.ndarray | None = None
+        self._hold_q: tuple[np.ndarray, float] | None = None
+        self._prep: tuple[list[Quintic1D], list[Quintic1D], float] | None = None
+        self._prep_t = 0.0
+        self._time_scale = 1.0  # cell seconds per world second
+        self._p_deck: Vec3 = (0.0, 0.0, 0.0)
+        self._p_vehicle: Vec3 = (0.0, 0.0, 0.0)
+        self._slot: int | None = None
+        self._stamp_ns = 0
+
+    # ------------------------------------------------------------------ commands
+
+    def _next(self, name: str) -> int:
+        self._seq[name] += 1
+        return self._seq[name]
+
+    def event(self, to: Phase, reason: str, frm: Phase | None = None) -> None:
+        frm = self.phase if frm is None else frm
+        log.info("%s → %s: %s", frm.name, to.name, reason)
+        self._event_pub.put(
+            MissionEvent(self.clock_ns(), self._next("event"), self.t_s, frm, to, reason)
+        )
+        self.phase = to
+
+    def select(self, name: str, overrides: dict[str, object] | None = None) -> None:
+        """Select a scenario; the reachability check runs in the background."""
+        if self.armed:
+            raise ConfigError("scenario selection refused: the cell is armed (abort or reset)")
+        scenario = self.scenarios(name)
+        if overrides:
+            scenario = _apply_overrides(scenario, overrides)
+        prepared = PreparedScenario(scenario)
+        self.prepared = prepared
+        threading.Thread(
+            target=self._check, args=(prepared,), name="scenario-check", daemon=True
+        ).start()
+
+    def _check(self, prepared: PreparedScenario) -> None:
+        try:
+            t, XB, XD = nominal_poses(prepared.scenario, 0.02)
+            check = check_scenario(
+                self.geom.mapping,
+                self.geom.new_ik(),
+                self.geom.platform,
+                t,
+                XB,
+                XD,
+                self.geom.allocation,
+                strict=False,
+            )
+            prepared.q_start = None if not check.ok else np.array(check.q_robot[0])
+            prepared.lengths_start = np.array(check.platform_lengths_m[0])
+            prepared.check_text = "" if check.ok else check.summary()
+        except Exception as exc:  # a check that crashes is a failed check, said why
+            log.exception("scenario check failed")
+            prepared.check_text = f"reachability check failed: {exc}"
+        finally:
+            prepared.done.set()
+
+    def _apply_commands(self) -> None:
+        while self._commands:
+            cmd = self._commands.popleft()
+            try:
+                self._apply(cmd)
+                self.last_refusal = ""
+            except ConfigError as exc:
+                self.last_refusal = str(exc)
+                log.warning("command %s refused: %s", cmd.kind.name, exc)
+            self.command_seq = cmd.seq
+
+    def _apply(self, cmd: MissionCommand) -> None:
+        kind = cmd.kind
+        if kind == CommandKind.ABORT:
+            self.abort(f"operator abort by {cmd.issued_by or 'unknown'}: {cmd.reason}")
+        elif kind == CommandKind.RESET:
+            self.reset()
+        elif kind == CommandKind.SELECT_SCENARIO:
+            overrides = json.loads(cmd.argument) if cmd.argument.strip() else {}
+            if not isinstance(overrides, dict):
+                raise ConfigError("scenario overrides must be a JSON object")
+            self.select(cmd.scenario, overrides)
+        elif kind == CommandKind.ARM:
+            self.arm()
+        elif kind == CommandKind.SHUTDOWN:
+            self.abort("the cell is shutting down")
+
+    def arm(self) -> None:
+        p = self.prepared
+        problems = []
+        if self.mode == Mode.ABORTED:
+            problems.append("an abort is latched: reset first")
+        if self.armed:
+            problems.append("already armed")
+        if p is None:
+            problems.append("no scenario selected")
+        elif not p.done.is_set():
+            problems.append("the scenario's reachability check is still running")
+        elif p.check_text:
+            problems.append(f"scenario not reachable: {p.check_text}")
+        fb = self.robot_fb.get()
+        if fb is None or self.robot_fb.age_s(self.clock_ns()) > 0.1:
+            problems.append("no fresh robot feedback")
+        sfb = self.stewart_fb.get()
+        if sfb is None or self.stewart_fb.age_s(self.clock_ns()) > 0.2:
+            problems.append("no fresh platform feedback")
+        if problems:
+            raise ConfigError("arm refused: " + "; ".join(problems))
+        assert p is not None and fb is not None and sfb is not None
+        assert p.q_start is not None and p.lengths_start is not None
+        q_now = self._measured_q(fb[0])
+        v = self.geom.robot_config.speed_max * 0.5
+        dq = np.abs(p.q_start - q_now)
+        T = max(2.0, float(np.max(1.875 * dq / v)))
+        l_now = np.array(sfb[0].lengths_m)
+        dl = np.abs(p.lengths_start - l_now)
+        T = max(T, float(np.max(1.875 * dl / (0.5 * self.geom.platform.leg_speed_max_mps))))
+        robot_q = [
+            Quintic1D.solve(float(a), 0.0, 0.0, float(b), 0.0, 0.0, T)
+            for a, b in zip(q_now, p.q_start, strict=True)
+        ]
+        legs = [
+            Quintic1D.solve(float(a), 0.0, 0.0, float(b), 0.0, 0.0, T)
+            for a, b in zip(l_now, p.lengths_start, strict=True)
+        ]
+        self._prep = (robot_q, legs, T)
+        self._prep_t = 0.0
+        self.armed = True
+        self.mode = Mode.PREPARE
+        self.detail = f"moving to the start of '{p.scenario.name}' ({T:.1f} s)"
+        self.event(Phase.PREPARE, f"armed: {self.detail}")
+
+    def abort(self, reason: str) -> None:
+        """Always accepted; idempotent. The robot holds, the platform parks."""
+        if self.mode == Mode.ABORTED:
+            return
+        self.mode = Mode.ABORTED
+        self.armed = False
+        self.detail = reason
+        self.event(Phase.ABORT, reason)
+
+    def reset(self) -> None:
+        if self.mode in (Mode.PREPARE, Mode.FLYING):
+            raise ConfigError("reset refused while flying: abort first")
+        self.mode = Mode.IDLE
+        self.armed = False
+        self.flight = None
+        self.ik_state = None
+        self.t_s = 0.0
+        self.detail = "disarmed"
+        if self.phase != Phase.IDLE:
+            self.event(Phase.IDLE, "reset")
+
+    # ------------------------------------------------------------------ the cycle
+
+    def _measured_q(self, fb: RobotFeedback) -> np.ndarray:
+        arm = np.array(fb.q_rad)
+        if self.geom.robot_config.track is not None:
+            return np.concatenate([[fb.track_m], arm])
+        return arm
+
+    def cycle(self, slot: int, deadline_ns: int) -> None:
+        """One cycle for period ``slot``, whose nominal start is ``deadline_ns``.
+
+        Targets are stamped with the deadline (the instant they are meant for),
+        so the drivers' speed and acceleration checks see the trajectory, not
+        the scheduler's jitter. After skipped slots the trajectory advances by
+        all of them (at most ``max_catch_up`` periods).
+        """
+        steps = 1 if self._slot is None else min(max(1, slot - self._slot), self.max_catch_up)
+        self._slot = slot
+        self._stamp_ns = deadline_ns
+        self._apply_commands()
+        if self.mode == Mode.PREPARE:
+            self._cycle_prepare(steps)
+        elif self.mode == Mode.FLYING:
+            self._cycle_flying(steps)
+        else:
+            self._hold_all(park=self.mode == Mode.ABORTED)
+        self._publish_state(deadline_ns)
+
+    def _cycle_prepare(self, steps: int) -> None:
+        assert self._prep is not None and self.prepared is not None
+        robot_q, legs, T = self._prep
+        self._prep_t += steps * self.dt
+        t = min(self._prep_t, T)
+        q = np.array([c.eval(t)[0] for c in robot_q])
+        qd = np.array([c.eval(t)[1] for c in robot_q])
+        lengths = np.array([c.eval(t)[0] for c in legs])
+        speeds = np.array([c.eval(t)[1] for c in legs])
+        self._send_robot(q, qd, Verdict.REACHABLE)
+        self._send_stewart(lengths, speeds, StewartCommand.ENGAGE)
+        fb = self.robot_fb.message
+        if self._prep_t >= T and fb is not None:
+            err = np.abs(self._measured_q(fb) - q)
+            if float(np.max(err)) < self.start_tolerance_rad:
+                self._start_flight()
+            elif self._prep_t > T + self.start_timeout_s:
+                axis = int(np.argmax(err))
+                self.abort(
+                    f"the robot did not reach the start pose within {self.start_timeout_s:.0f} s "
+                    f"of the move's end (axis {axis}: {math.degrees(float(err[axis])):.2f}° / m "
+                    f"off); see the robot driver's health"
+                )
+
+    def _start_flight(self) -> None:
+        assert self.prepared is not None and self._prep is not None
+        sc = self.prepared.scenario
+        fb = self.robot_fb.message
+        q0 = self._measured_q(fb) if fb is not None else self.prepared.q_start
+        assert q0 is not None
+        self.ik_state = self.ik.initial_state(
+            np.clip(q0, self.ik.robot.config.lower, self.ik.robot.config.upper)
+        )
+        self.flight = IdealFlight(sc, self.dt / self._time_scale, self.cfg.loop.physics_substeps)
+        self.t_s = 0.0
+        self.mode = Mode.FLYING
+        self.detail = f"flying '{sc.name}'"
+        self.event(Phase.APPROACH, "at the start pose: scenario clock started")
+
+    def _cycle_flying(self, steps: int) -> None:
+        flight, sc = self.flight, self.prepared
+        assert flight is not None and sc is not None and self.ik_state is not None
+        for _ in range(steps):
+            for frm, to, why in flight.step(self.t_s):
+                self.event(to, why, frm)
+            self.t_s += self.dt / self._time_scale
+        x = flight.x
+        X_WB = pose(x[0:3], x[6:9])
+        d = sc.scenario.deck.state(self.t_s)
+        X_WD = pose(d.p, d.rpy)
+        self._p_vehicle = (float(x[0]), float(x[1]), float(x[2]))
+        self._p_deck = d.p
+        m = self.geom.mapping
+        share = allocate_deck(self.geom.platform, m.deck_target(X_WD), self.geom.allocation)
+        corr_C = m.X_CP @ share.correction_P @ m.X_PC
+        X_RH = m.X_RC @ corr_C @ m.world_to_cell(X_WB) @ m.X_BH
+        # One IK step per elapsed period: the commands stay a trajectory in time, so
+        # the driver's speed and acceleration checks (on the stamps) see no spike.
+        for _ in range(steps):
+            self.ik_state, res = self.ik.step(self.ik_state, X_RH)
+        self.robot_verdict = res.verdict
+        Xp = share.X_PD_platform
+        pc = check_pose(self.geom.platform, Xp[:3, 3], Xp[:3, :3])
+        self.stewart_verdict = pc.verdict
+        if not res.send:
+            self._hold_all(park=False)
+            self.abort("robot target unreachable: " + "; ".join(res.reasons))
+            return
+        if not pc.ok:
+            self._hold_all(park=False)
+            self.abort("platform pose refused: " + "; ".join(pc.reasons))
+            return
+        self._send_robot(res.q, res.qd, res.verdict)
+        lengths = leg_lengths(self.geom.platform, Xp[:3, 3], Xp[:3, :3])
+        prev = self._prev_lengths
+        speeds = np.zeros(6) if prev is None else (lengths - prev) / (steps * self.dt)
+        self._send_stewart(lengths, speeds, StewartCommand.ENGAGE)
+        if self.stats.consecutive_misses >= self.cfg.loop.overrun_abort:
+            self.abort(f"{self.stats.consecutive_misses} consecutive missed deadlines")
+        elif self.t_s >= sc.scenario.duration_s:
+            self.mode = Mode.DONE
+            self.armed = False
+            self.detail = f"'{sc.scenario.name}' complete"
+            self.event(Phase.HOLD, f"scenario complete after {self.t_s:.1f} s")
+
+    def _send_robot(
+        self, q: np.ndarray, qd: np.ndarray, verdict: Verdict, hold: bool = False
+    ) -> None:
+        if self.geom.robot_config.track is not None:
+            track, track_v, arm, arm_v = float(q[0]), float(qd[0]), q[1:], qd[1:]
+        else:
+            track, track_v, arm, arm_v = 0.0, 0.0, q, qd
+        self._robot_pub.put(
+            RobotJointTarget(
+                self._stamp_ns,
+                self._next("robot"),
+                tuple(float(v) for v in arm),  # type: ignore[arg-type]
+                track,
+                tuple(float(v) for v in arm_v),  # type: ignore[arg-type]
+                track_v,
+                verdict,
+                hold,
+            )
+        )
+
+    def _send_stewart(self, lengths: np.ndarray, speeds: np.ndarray, cmd: StewartCommand) -> None:
+        self._prev_lengths = np.array(lengths)
+        self._stewart_pub.put(
+            StewartLegTarget(
+                self._stamp_ns,
+                self._next("stewart"),
+                tuple(float(v) for v in lengths),  # type: ignore[arg-type]
+                tuple(float(v) for v in speeds),  # type: ignore[arg-type]
+                cmd,
+            )
+        )
+
+    def _hold_all(self, park: bool) -> None:
+        fb = self.robot_fb.message
+        if fb is not None:
+            q = self._measured_q(fb)
+            self._send_robot(q, np.zeros_like(q), Verdict.REACHABLE, hold=True)
+        sfb = self.stewart_fb.message
+        if sfb is not None:
+            self._send_stewart(
+                np.array(sfb.lengths_m),
+                np.zeros(6),
+                StewartCommand.PARK if park else StewartCommand.HOLD,
+            )
+        self._prev_lengths = None
+
+    def _publish_state(self, now_ns: int) -> None:
+        fl = self.flight
+        if fl is not None:
+            x = fl.x
+            p = (float(x[0]), float(x[1]), float(x[2]))
+            v = (float(x[3]), float(x[4]), float(x[5]))
+            rpy = (float(x[6]), float(x[7]), float(x[8]))
+            rotors = (float(x[12]), float(x[13]), float(x[14]), float(x[15]))
+            u = fl.u
+            p_ref = fl.p_ref
+        else:
+            p = v = rpy = p_ref = (0.0, 0.0, 0.0)
+            rotors = u = (0.0, 0.0, 0.0, 0.0)
+        lat = self.stats.lateness_ns[-1] / 1e3 if self.stats.lateness_ns else 0.0
+        comp = self.stats.compute_ns[-1] / 1e3 if self.stats.compute_ns else 0.0
+        self._state_pub.put(
+            LoopState(
+                now_ns,
+                self._next("state"),
+                self.t_s,
+                self.phase,
+                self.armed,
+                p,
+                v,
+                rpy,
+                p,
+                p_ref,
+                self._p_deck,
+                self._p_deck,
+                rotors,
+                u,
+                comp,
+                lat,
+                self.stats.missed_deadlines,
+            )
+        )
+        if now_ns - self._last_status_ns >= self.status_period_s * 1e9:
+            self._last_status_ns = now_ns
+            self.publish_status(now_ns)
+
+    def publish_status(self, now_ns: int) -> None:
+        p = self.prepared
+        st = self.stats
+        self._status_pub.put(
+            LoopStatus(
+                now_ns,
+                self._next("status"),
+                p.scenario.name if p else "",
+                self.armed,
+                self.phase,
+                self.t_s,
+                self.command_seq,
+                self.last_refusal,
+                st.rate_hz,
+                st.cycles,
+                st.missed_deadlines,
+                st.percentile_us("lateness", 99),
+                st.percentile_us("compute", 99),
+                self.robot_verdict.name,
+                self.stewart_verdict.name,
+                "no scenario selected" if p is None else p.check_text,
+                self.detail,
+            )
+        )
+
+
+def _builtin_scenario(name: str) -> FlightScenario:
+    try:
+        return BUILTIN[name]
+    except KeyError:
+        raise ConfigError(
+            f"unknown scenario {name!r}; known: {', '.join(sorted(BUILTIN))}"
+        ) from None
+
+
+def _apply_overrides(scenario: FlightScenario, overrides: dict[str, object]) -> FlightScenario:
+    import dataclasses
+
+    allowed = {"approach_duration_s", "duration_s", "contact_offset_m"}
+    bad = sorted(set(overrides) - allowed)
+    if bad:
+        raise ConfigError(f"unknown scenario override(s) {bad}; allowed: {sorted(allowed)}")
+    values = {}
+    for k, v in overrides.items():
+        if not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+            raise ConfigError(f"override {k} must be a finite number")
+        values[k] = float(v)
+    return dataclasses.replace(scenario, **values)  # type: ignore[arg-type]
+
+
+def run_loop(cfg: CellConfig, geom: CellGeometry, bus: Bus, stop: threading.Event) -> CycleStats:
+    """Run the loop on the wall clock at the configured rate until ``stop`` is set."""
+    from gateway.rt import Periodic, try_realtime
+
+    loop = CellLoop(cfg, geom, bus)
+    keys = Keys(cfg.cell.name)
+    bus.declare_alive(keys.alive("loop"))
+    if cfg.loop.realtime:
+        log.info("loop scheduling: %s", try_realtime())
+    loop.select(cfg.scenario.default)
+    periodic = Periodic(cfg.loop.rate_hz, spin_us=cfg.loop.spin_us)
+    loop.stats = periodic.stats
+    try:
+        periodic.run(loop.cycle, should_stop=stop.is_set)
+    finally:
+        with contextlib.suppress(Exception):
+            loop.abort("the loop is stopping")
+            loop.cycle((loop._slot or 0) + 1, time.monotonic_ns())
+    return periodic.stats
