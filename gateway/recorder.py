@@ -8,7 +8,8 @@ Layout of a recording (``<dir>/<YYYYmmdd-HHMMSS>-<label>/recording.mcap``):
   dataclass fields (schema name ``hil.RobotFeedback.v2``); enums are written
   by name (``"APPROACH"``), tuples as arrays, non-finite floats as ``null``;
 * ``log_time`` = arrival time at the gateway (the bus's ``rx_ns``, monotonic)
-  and ``publish_time`` = the message's own ``stamp_ns`` when it has one, both
+  and ``publish_time`` = the message's own ``stamp_ns`` when it has one on the
+  same clock (else the arrival time), both
   shifted onto the Unix epoch by one offset fixed at the start (stored in the
   ``hil-gateway`` metadata record as ``monotonic_to_unix_ns``, so a tool can
   return to the monotonic clock of the cell);
@@ -55,6 +56,7 @@ log = logging.getLogger(__name__)
 RECORDING_NAME = "recording.mcap"
 METADATA_NAME = "hil-gateway"
 PROFILE = ""  # no ROS profile: plain JSON channels
+_PLAUSIBLE_NS = 60_000_000_000
 
 
 # --- JSON encoding and schema of the bus messages ---------------------------------------------
@@ -227,7 +229,12 @@ class _File:
             self.dirty = True
             return False
         stamp = getattr(msg, "stamp_ns", None)
-        publish = stamp + self.offset_ns if isinstance(stamp, int) and stamp > 0 else log_time
+        # The sender's stamp when it is on this host's monotonic clock (within a minute of the
+        # arrival); otherwise (another clock, a bug) the arrival time stands in for it.
+        if isinstance(stamp, int) and abs(stamp - rx_ns) < _PLAUSIBLE_NS:
+            publish = stamp + self.offset_ns
+        else:
+            publish = log_time
         seq = getattr(msg, "seq", 0)
         self.writer.add_message(
             self.channel(key, type(msg)),
