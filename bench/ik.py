@@ -253,12 +253,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out.update(summary_us(fk_ns, "stewart_fk"))
     out["stewart_fk_iterations_max"] = int(fk_iters)
     out["stewart_fk_max_error_mm"] = float(fk_err * 1e3)
-    # Accuracy: "equal or better" than ikpy on the same targets; errors below 1e-9 mm
-    # (1 pm) are floating-point noise at a 10 m reach and count as equal.
-    floor_mm = 1e-9
-    ours_mm = out["max_position_error_mm_same_targets"]
+    # Accuracy: "equal or better" than ikpy on the same targets, strictly.
     out["accuracy_equal_or_better"] = bool(
-        ours_mm <= max(out["ikpy_max_position_error_mm"], floor_mm)
+        out["max_position_error_mm_same_targets"] <= out["ikpy_max_position_error_mm"]
     )
     out["targets_met"] = bool(
         out["ik_us_median"] <= 200.0

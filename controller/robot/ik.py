@@ -71,7 +71,7 @@ class IkOptions:
     max_iterations: int = 8
     # Iteration stop, near floating-point resolution at a 10 m reach: Newton converges
     # quadratically, so this costs at most ~1 more step than a loose tolerance would.
-    tol_position_m: float = 1e-12
+    tol_position_m: float = 1e-13
     tol_rotation_rad: float = 1e-12
     accept_position_m: float = 1e-6  # REACHABLE when within this (1 µm, 1 µrad)
     accept_rotation_rad: float = 1e-6
