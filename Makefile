@@ -27,6 +27,7 @@ typecheck: $(STAMP)
 	$(BIN)/mypy
 
 unit: $(STAMP)
+	scripts/ensure-chromium
 	$(BIN)/pytest -q
 
 test: lint typecheck unit

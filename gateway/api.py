@@ -544,18 +544,33 @@ def create_app(
                     await ws.close(code=WS_CLOSE_UNAUTHENTICATED, reason="invalid token")
                 return
         await ws.send_json({"type": "hello", "role": principal.role, "cell": service.keys.cell})
+        closed = asyncio.Event()
+
+        async def watch() -> None:  # the client's close (or the server's shutdown) ends the loop
+            try:
+                while (await ws.receive())["type"] != "websocket.disconnect":
+                    pass
+            except Exception:
+                pass
+            finally:
+                closed.set()
+
+        watcher = asyncio.create_task(watch())
         index = 0
         try:
-            while True:
+            while not closed.is_set():
                 samples = service.telemetry_since(index)
                 if samples:
                     index = int(samples[-1]["index"])
                     await ws.send_text(
                         json.dumps({"type": "telemetry", "samples": _finite(samples)})
                     )
-                await asyncio.sleep(telemetry_period_s)
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(closed.wait(), telemetry_period_s)
         except (WebSocketDisconnect, RuntimeError, OSError):
             return
+        finally:
+            watcher.cancel()
 
     # --- dashboard ---------------------------------------------------------------------
 

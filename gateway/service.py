@@ -262,6 +262,7 @@ class GatewayService:
         health_max_age_s: float = 3.0,
         telemetry_rate_hz: float = 25.0,
         history: int = 500,
+        telemetry_history: int = 3000,
         abort_republish_s: float = 0.2,
         alive_name: str | None = "gateway",
     ) -> None:
@@ -286,7 +287,7 @@ class GatewayService:
         self._health: dict[str, tuple[DeviceHealth, int]] = {}
         self._status: tuple[LoopStatus, int] | None = None
         self._events: deque[tuple[MissionEvent, float]] = deque(maxlen=history)
-        self._telemetry: deque[tuple[int, dict[str, Any]]] = deque(maxlen=history)
+        self._telemetry: deque[tuple[int, dict[str, Any]]] = deque(maxlen=telemetry_history)
         self._tele_index = 0
         self._last_tele_ns = -(1 << 62)
         self._notices: deque[NoticeOut] = deque(maxlen=100)
