@@ -42,7 +42,13 @@ from enum import Enum
 import numpy as np
 
 from controller.backstepping import Backstepping, ControllerState, Measured, Reference
-from controller.cell_mapping import allocate_deck, check_scenario
+from controller.cell_mapping import (
+    Allocation,
+    allocate_deck,
+    check_scenario,
+    max_offset,
+    soft_saturate,
+)
 from controller.closed_loop import simulate
 from controller.params import PAPER_VEHICLE
 from controller.planner import Quintic1D, RelativeApproach
@@ -112,6 +118,60 @@ def nominal_poses(
 def _deck_pose(scenario: FlightScenario, t: float) -> np.ndarray:
     s = scenario.deck.state(t)
     return pose(s.p, s.rpy)
+
+
+class DeckAllocator:
+    """:func:`controller.cell_mapping.allocate_deck` (SATURATE) at loop rate, cheaply.
+
+    The expensive part of the allocation is the platform's largest offset
+    along the deck's present direction and attitude (a search over the
+    stroke); it changes slowly, so it is recomputed every ``refresh`` cycles
+    or when the direction or attitude has turned by more than
+    ``replan_angle_rad``, and reused in between. The knee (80 % of that
+    offset) is the margin that covers the reuse, and every platform pose is
+    still checked in full (:func:`check_pose`) before it is sent.
+    """
+
+    knee = 0.8
+    refresh = 10
+    replan_angle_rad = math.radians(2.0)
+
+    def __init__(self, geom: CellGeometry) -> None:
+        self.geom = geom
+        self._limit: float | None = None
+        self._u = np.zeros(3)
+        self._R = np.eye(3)
+        self._age = 0
+        self.recomputed = 0
+
+    def __call__(self, X_PD: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(X_PD for the platform, correction in P for the head) for a desired deck pose."""
+        g = self.geom
+        if g.allocation != Allocation.SATURATE:
+            share = allocate_deck(g.platform, X_PD, g.allocation)
+            return share.X_PD_platform, share.correction_P
+        p0 = g.platform.neutral_p_PD
+        offset = X_PD[:3, 3] - p0
+        d = float(np.linalg.norm(offset))
+        X_plat = X_PD.copy()
+        correction = np.eye(4)
+        if d < 1e-9:
+            return X_plat, correction
+        u = offset / d
+        R = X_PD[:3, :3]
+        turned = math.acos(min(1.0, float(u @ self._u))) > self.replan_angle_rad or (
+            math.acos(min(1.0, max(-1.0, (float(np.trace(self._R.T @ R)) - 1.0) / 2.0)))
+            > self.replan_angle_rad
+        )
+        self._age += 1
+        if self._limit is None or turned or self._age >= self.refresh:
+            self._limit = float(max_offset(g.platform, u[None, :], R[None, :, :])[0])
+            self._u, self._R, self._age = u, R.copy(), 0
+            self.recomputed += 1
+        share = soft_saturate(d, self._limit, self.knee) / d
+        X_plat[:3, 3] = p0 + share * offset
+        correction[:3, 3] = X_plat[:3, 3] - X_PD[:3, 3]
+        return X_plat, correction
 
 
 class IdealFlight:
@@ -211,6 +271,7 @@ class CellLoop:
         self.scenarios = scenarios or _builtin_scenario
         self.dt = geom.dt_s
         self.ik: RealTimeIk = geom.new_ik()
+        self.allocator = DeckAllocator(geom)
         k = self.keys
         self.robot_fb = bus.latest(k.robot_feedback, RobotFeedback)
         self.stewart_fb = bus.latest(k.stewart_feedback, StewartFeedback)
@@ -470,15 +531,14 @@ class CellLoop:
         self._p_vehicle = (float(x[0]), float(x[1]), float(x[2]))
         self._p_deck = d.p
         m = self.geom.mapping
-        share = allocate_deck(self.geom.platform, m.deck_target(X_WD), self.geom.allocation)
-        corr_C = m.X_CP @ share.correction_P @ m.X_PC
+        Xp, correction_P = self.allocator(m.deck_target(X_WD))
+        corr_C = m.X_CP @ correction_P @ m.X_PC
         X_RH = m.X_RC @ corr_C @ m.world_to_cell(X_WB) @ m.X_BH
         # One IK step per elapsed period: the commands stay a trajectory in time, so
         # the driver's speed and acceleration checks (on the stamps) see no spike.
         for _ in range(steps):
             self.ik_state, res = self.ik.step(self.ik_state, X_RH)
         self.robot_verdict = res.verdict
-        Xp = share.X_PD_platform
         pc = check_pose(self.geom.platform, Xp[:3, 3], Xp[:3, :3])
         self.stewart_verdict = pc.verdict
         if not res.send:

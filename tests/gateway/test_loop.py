@@ -1,0 +1,113 @@
+"""The loop's cycle on simulated time against perfect devices (no processes, no sockets)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from bench._perfect_cell import PerfectCell
+from controller.scenario import BUILTIN
+from gateway.loop import Mode
+from hilmsg.command import CommandKind
+from hilmsg.mission import Phase
+from hilmsg.robot import Verdict
+from hilmsg.stewart import StewartCommand
+
+
+@pytest.fixture(scope="module")
+def flown():
+    cell = PerfectCell()
+    assert cell.select("paper") == ""
+    cell.step(0)
+    cell.command(CommandKind.ARM, "paper")
+    slot = 1
+    while cell.loop.mode not in (Mode.DONE, Mode.ABORTED) and slot < 20_000:
+        cell.step(slot)
+        slot += 1
+    return cell
+
+
+def test_paper_scenario_flies_to_touchdown_then_holds(flown):
+    phases = [(e.from_phase, e.to_phase) for e in flown.events]
+    assert (Phase.IDLE, Phase.PREPARE) in phases
+    assert (Phase.PREPARE, Phase.APPROACH) in phases
+    assert (Phase.APPROACH, Phase.TOUCHDOWN) in phases
+    assert flown.loop.mode == Mode.DONE and not flown.loop.armed
+    assert flown.loop.t_s == pytest.approx(BUILTIN["paper"].duration_s, abs=0.01)
+
+
+def test_every_target_is_stamped_on_the_period_grid_and_within_limits(flown):
+    stamps = np.array([t.stamp_ns for t in flown.targets])
+    assert np.all(np.diff(stamps) % 4_000_000 == 0) and np.all(np.diff(stamps) > 0)
+    cfg = flown.geom.robot_config
+    q = np.array([[t.track_m, *t.q_rad] for t in flown.targets])
+    assert np.all(q >= cfg.lower - 1e-9) and np.all(q <= cfg.upper + 1e-9)
+    dt = np.diff(stamps)[:, None] * 1e-9
+    speed = np.abs(np.diff(q, axis=0)) / dt
+    assert np.all(speed <= cfg.speed_max * 1.001)
+    assert all(t.verdict != Verdict.UNREACHABLE for t in flown.targets)
+
+
+def test_platform_targets_stay_within_stroke(flown):
+    geom = flown.geom.platform
+    lengths = np.array([t.lengths_m for t in flown.leg_targets])
+    assert np.all(lengths >= geom.stroke_lower_m - 1e-9)
+    assert np.all(lengths <= geom.stroke_upper_m + 1e-9)
+
+
+def test_abort_holds_the_robot_and_parks_the_platform_and_is_idempotent():
+    cell = PerfectCell()
+    assert cell.select("paper") == ""
+    cell.step(0)
+    cell.command(CommandKind.ARM, "paper")
+    for slot in range(1, 400):
+        cell.step(slot)
+    assert cell.loop.mode == Mode.PREPARE
+    cell.command(CommandKind.ABORT)
+    cell.command(CommandKind.ABORT)
+    cell.step(400)
+    assert cell.loop.mode == Mode.ABORTED
+    assert [e.to_phase for e in cell.events].count(Phase.ABORT) == 1
+    assert cell.targets[-1].hold
+    assert cell.leg_targets[-1].command == StewartCommand.PARK
+    cell.command(CommandKind.ARM, "paper")
+    cell.step(401)
+    assert "abort is latched" in cell.loop.last_refusal
+    cell.command(CommandKind.RESET)
+    cell.step(402)
+    assert cell.loop.mode == Mode.IDLE
+
+
+def test_arm_is_refused_without_feedback_and_names_why():
+    cell = PerfectCell()
+    assert cell.select("paper") == ""
+    cell.command(CommandKind.ARM, "paper")
+    cell.loop.cycle(0, 0)  # no feedback ever sent
+    assert "no fresh robot feedback" in cell.loop.last_refusal
+    assert "no fresh platform feedback" in cell.loop.last_refusal
+    assert cell.loop.mode == Mode.IDLE
+
+
+def test_unknown_scenario_and_bad_overrides_are_refused():
+    cell = PerfectCell()
+    cell.command(CommandKind.SELECT_SCENARIO, "nope")
+    cell.step(0)
+    assert "unknown scenario" in cell.loop.last_refusal
+    cell.command(CommandKind.SELECT_SCENARIO, "paper", '{"duration_s": "x"}')
+    cell.step(1)
+    assert "finite number" in cell.loop.last_refusal
+    cell.command(CommandKind.SELECT_SCENARIO, "paper", "[1]")
+    cell.step(2)
+    assert "JSON object" in cell.loop.last_refusal
+
+
+def test_skipped_slots_advance_the_trajectory_by_all_of_them():
+    cell = PerfectCell()
+    assert cell.select("paper") == ""
+    cell.step(0)
+    cell.command(CommandKind.ARM, "paper")
+    cell.step(1)
+    t0 = cell.loop._prep_t
+    cell.step(4)  # slots 2 and 3 were missed
+    assert cell.loop._prep_t - t0 == pytest.approx(3 * 0.004)
+    assert math.isclose((cell.targets[-1].stamp_ns - cell.targets[-2].stamp_ns) * 1e-9, 0.012)
