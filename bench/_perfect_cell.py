@@ -14,6 +14,7 @@ from gateway.config import CellConfig, load_cell
 from gateway.loop import CellLoop
 from hilmsg.bus import InMemoryBus
 from hilmsg.command import CommandKind, MissionCommand
+from hilmsg.frames import Joints6
 from hilmsg.keys import Keys
 from hilmsg.mission import MissionEvent
 from hilmsg.robot import MciState, MotorState, RapidState, RobotFeedback, RobotJointTarget
@@ -29,9 +30,9 @@ class PerfectCell:
         self.now_ns = 0
         self.loop = CellLoop(self.cfg, self.geom, self.bus, clock_ns=clock or (lambda: self.now_ns))
         r = self.cfg.robot
-        self.q = tuple(math.radians(a) for a in r.home_deg)
+        self.q: Joints6 = tuple(math.radians(a) for a in r.home_deg)  # type: ignore[assignment]
         self.track = r.home_track_m
-        self.lengths = tuple(float(v) for v in self.geom.platform.neutral_lengths_m)
+        self.lengths: Joints6 = tuple(self.geom.platform.neutral_lengths_m.tolist())  # type: ignore[assignment]
         self.targets: list[RobotJointTarget] = []
         self.leg_targets: list[StewartLegTarget] = []
         self.events: list[MissionEvent] = []

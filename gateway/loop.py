@@ -148,8 +148,8 @@ class DeckAllocator:
         """(X_PD for the platform, correction in P for the head) for a desired deck pose."""
         g = self.geom
         if g.allocation != Allocation.SATURATE:
-            share = allocate_deck(g.platform, X_PD, g.allocation)
-            return share.X_PD_platform, share.correction_P
+            full = allocate_deck(g.platform, X_PD, g.allocation)
+            return full.X_PD_platform, full.correction_P
         p0 = g.platform.neutral_p_PD
         offset = X_PD[:3, 3] - p0
         d = float(np.linalg.norm(offset))
