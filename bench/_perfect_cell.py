@@ -32,7 +32,7 @@ class PerfectCell:
         r = self.cfg.robot
         self.q: Joints6 = tuple(math.radians(a) for a in r.home_deg)  # type: ignore[assignment]
         self.track = r.home_track_m
-        self.lengths: Joints6 = tuple(self.geom.platform.neutral_lengths_m.tolist())  # type: ignore[assignment]
+        self.lengths: Joints6 = tuple(self.geom.platform.neutral_lengths_m.tolist())
         self.targets: list[RobotJointTarget] = []
         self.leg_targets: list[StewartLegTarget] = []
         self.events: list[MissionEvent] = []
