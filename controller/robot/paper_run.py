@@ -109,7 +109,7 @@ def plan_line(
     stream = RealTimeIk(ik.robot, replace(ik.options, dt_s=float(t[1] - t[0])))
     if reference is None:
         ref = 0.5 * (ik.robot.config.lower_margin + ik.robot.config.upper_margin)
-        ref[stream._arm0] = math.pi / 2  # A1: sideways, the arm abeam of the track
+        ref[1 if track is not None else 0] = math.pi / 2  # A1: sideways, abeam of the track
         if track is not None:
             ref[0] = float(np.dot(p0, track.axis_R))
     else:
