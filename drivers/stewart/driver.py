@@ -83,6 +83,7 @@ from drivers.stewart.safety import (
 )
 from drivers.stewart.transport import Address, Transport, UdpTransport
 from hilmsg.bus import Bus, Publisher
+from hilmsg.command import CommandKind, MissionCommand
 from hilmsg.errors import ConfigError, DecodeError
 from hilmsg.frames import Joints6
 from hilmsg.health import DeviceHealth, HealthState
@@ -211,6 +212,9 @@ class StewartDriverCore:
         self.mode = DriverMode.WAITING
         self.reason = "waiting for the controller's first feedback"
         self.shutdown = False
+        # An operator abort seen on the bus (MissionCommand ABORT): park, whatever the
+        # loop sends, until a RESET. Set by the bus thread, read by the stream thread.
+        self.abort_reason = ""
         # Inputs
         # (target, arrival, verdict, the target before it): replaced whole, never mutated,
         # so the bus thread that checks targets and the stream thread need no lock.
@@ -376,6 +380,8 @@ class StewartDriverCore:
         if self.shutdown:
             word = StewartCommand.PARK if self.cfg.park_on_shutdown else StewartCommand.HOLD
             return word, _ZERO6, _ZERO6, "driver shutting down"
+        if self.abort_reason:
+            return StewartCommand.PARK, _ZERO6, _ZERO6, f"abort: {self.abort_reason}"
         t = self._target
         if t is None:
             return None, _ZERO6, _ZERO6, "no target from the loop yet"
@@ -680,6 +686,15 @@ class StewartDriver:
             core.on_target(msg, rx_ns)  # checked here, on the bus's thread, once
 
         self.bus.subscribe(k.stewart_leg_targets, StewartLegTarget, on_target)
+
+        def on_command(msg: MissionCommand, _rx_ns: int) -> None:
+            # The abort path that does not depend on the loop: park until a RESET.
+            if msg.kind in (CommandKind.ABORT, CommandKind.SHUTDOWN):
+                core.abort_reason = msg.reason or msg.kind.name.lower()
+            elif msg.kind == CommandKind.RESET:
+                core.abort_reason = ""
+
+        self.bus.subscribe(k.mission_command, MissionCommand, on_command)
         self._pub_fb = self.bus.publisher(k.stewart_feedback, StewartFeedback)
         self._pub_health = self.bus.publisher(k.health(cfg.device), DeviceHealth)
         self.bus.declare_alive(k.alive(cfg.process_name))

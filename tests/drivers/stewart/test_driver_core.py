@@ -252,3 +252,16 @@ def test_no_command_ever_beyond_a_limit_whatever_the_targets(segments, seed):
     assert cell.driver.audit.violations == 0
     assert cell.controller.audit.violations == 0, cell.controller.audit.last_violation
     assert cell.sent_audit.violations == 0
+
+
+def test_an_operator_abort_parks_whatever_the_loop_sends_until_reset():
+    # The abort path that does not need the loop: the driver sees ABORT on the bus.
+    cell = SimCell()
+    engaged(cell)
+    cell.driver.abort_reason = "operator abort"  # what the bus callback sets on ABORT
+    cell.run_until(lambda: cell.controller.state == StewartState.PARKED, 10.0)
+    assert cell.driver.mode == DriverMode.PARKED  # the loop's sine targets kept coming
+    assert "abort" in cell.driver.reason
+    cell.driver.abort_reason = ""  # RESET
+    engaged(cell)
+    assert cell.violations() == 0

@@ -265,3 +265,21 @@ def test_one_kilohertz_stream():
         r.assert_no_violation()
     finally:
         r.close()
+
+
+def test_abort_and_reset_on_the_bus_reach_the_driver_without_the_loop():
+    from hilmsg.bus import InMemoryBus
+    from hilmsg.command import CommandKind, MissionCommand
+    from hilmsg.keys import Keys
+
+    bus = InMemoryBus()
+    driver = StewartDriver(DriverConfig(controller=("127.0.0.1", 9)), bus)
+    driver.configure()
+    try:
+        pub = bus.publisher(Keys("lab").mission_command, MissionCommand)
+        pub.put(MissionCommand(0, 1, CommandKind.ABORT, "", "", "op", "operator abort"))
+        assert driver.core is not None and driver.core.abort_reason == "operator abort"
+        pub.put(MissionCommand(0, 2, CommandKind.RESET, "", "", "op", ""))
+        assert driver.core.abort_reason == ""
+    finally:
+        driver.close()
