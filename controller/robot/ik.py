@@ -61,6 +61,7 @@ FloatArray = NDArray[np.float64]
 __all__ = ["IkOptions", "IkResult", "IkState", "ReachCheck", "RealTimeIk"]
 
 _LOCAL = pin.ReferenceFrame.LOCAL
+_BOXED_BELOW = 1e-4  # m and rad: the bounded least squares finishes only near misses
 
 
 @dataclass(frozen=True, slots=True)
@@ -608,10 +609,11 @@ class RealTimeIk:
         # Iterate to the tight tolerance, accept (REACHABLE) within the acceptance one.
         tol_p, tol_r = opts.accept_position_m, opts.accept_rotation_rad
         converged = ep <= tol_p and er <= tol_r
-        if not converged and ep < opts.clamp_tolerance_m and er < opts.clamp_tolerance_rad:
-            # Close but held by the window: the greedy locks may have picked the wrong
-            # coordinates. An exact box-constrained Gauss-Newton settles it (rare path).
-            qb, itb, epb, erb = self._solve_boxed(q, target, lo, hi)
+        if not converged and ep < _BOXED_BELOW and er < _BOXED_BELOW:
+            # Within a hair of the target but held by the window: the greedy locks may
+            # have picked the wrong coordinates. An exact box-constrained Gauss-Newton
+            # settles it (rare; ~0.3 ms, so not tried when the target is plainly beyond).
+            qb, itb, epb, erb = self._solve_boxed(q, target, lo, hi, iterations=2)
             iters += itb
             if epb + erb < ep + er:
                 q, ep, er = qb, epb, erb
@@ -629,17 +631,13 @@ class RealTimeIk:
             if oracle.q is not None and opts.reseed:
                 # Catch up towards the closed-form solution q*, braking to arrive there at
                 # rest (no overshoot), inside the window; then refine from there.
+                # A goal inside the window is taken exactly; otherwise the catch-up
+                # point is short of the target by construction (no polish: it could
+                # not converge, and it would undo the braking profile).
                 q_cu = self._catch_up(state, oracle.q, lo, hi)
                 reseeded = True
-                ep2, er2 = self._pose_error(q_cu, target)
-                if ep2 > tol_p or er2 > tol_r:
-                    # Still short (the goal is beyond this cycle's window): polish from the
-                    # catch-up point only if that lands exactly, else keep the catch-up.
-                    q2, it2, ep3, er3 = self._solve(q_cu, target, lo, hi, s_pref)
-                    iters += it2
-                    if ep3 <= tol_p and er3 <= tol_r:
-                        q_cu, ep2, er2 = q2, ep3, er3
-                q, ep, er = q_cu, ep2, er2
+                ep, er = self._pose_error(q_cu, target)
+                q = q_cu
                 converged = ep <= tol_p and er <= tol_r
                 if not converged:
                     q_goal = oracle.q
