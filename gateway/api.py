@@ -182,6 +182,7 @@ class Health(BaseModel):
 
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorOut, "description": "the body cannot be parsed (not UTF-8 JSON)"},
     401: {"model": ErrorOut, "description": "no token, or not a valid one"},
     422: {"model": ErrorOut, "description": "invalid input"},
     429: {"model": ErrorOut, "description": "too many failed authentications"},
