@@ -515,7 +515,11 @@ def _ms(v: float | None) -> float | None:
 
 
 def robot_config_from_cell(cell: Any) -> Any:
-    """The robot's ``RobotConfig`` from a cell file's ``[robot]`` section."""
+    """The robot's ``RobotConfig`` from a cell file's ``[robot]`` section.
+
+    Prefer ``gateway.cell.build_geometry(cell).robot_config`` (the loop's own, which the CLI
+    uses); this stand-alone form only needs the committed cell-file fields.
+    """
     from controller.robot import RobotConfig, TrackParams, variant
 
     r = cell.robot

@@ -33,13 +33,19 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from gateway.cell import build_geometry
     from gateway.config import load_cell
-    from gateway.report import robot_config_from_cell, write_report
+    from gateway.report import write_report
     from hilmsg.errors import ConfigError
 
     try:
-        cell = load_cell(args.cell)
-        result = write_report(args.run_dir, robot_config=robot_config_from_cell(cell))
+        # The loop's own geometry: the report's FK must be the one that made the targets.
+        geometry = build_geometry(load_cell(args.cell))
+        result = write_report(
+            args.run_dir,
+            robot_config=geometry.robot_config,
+            stewart_geometry=geometry.platform,
+        )
     except (ConfigError, FileNotFoundError) as exc:
         print(f"hilgw report: {exc}", file=sys.stderr)
         return 2
