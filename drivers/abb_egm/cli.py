@@ -87,6 +87,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the UDP thread"
     )
+    g.add_argument(
+        "--no-gc-freeze",
+        action="store_true",
+        help="leave Python's cyclic collector to trigger itself (default: frozen, scheduled)",
+    )
+
     g = p.add_argument_group("bus")
     g.add_argument("--cell", default="lab", help="Zenoh key prefix hil/<cell>/")
     g.add_argument(
@@ -126,6 +132,7 @@ def config_from_args(args: argparse.Namespace) -> EgmDriverConfig:
         speed_feedforward=not args.no_speed_ff,
         spin_s=args.spin_us * 1e-6,
         rt_priority=args.rt_priority,
+        gc_freeze=not args.no_gc_freeze,
     )
 
 
@@ -210,3 +217,21 @@ def run(args: argparse.Namespace) -> int:
         if bus is not None:
             bus.close()
         stop.restore()
+        if driver is not None:
+            _summary(driver)
+
+
+def _summary(driver: EgmDriver) -> None:
+    """One line at exit: what the link did (also read by ``hilgw bench egm``)."""
+    driver._refresh_health(time.monotonic_ns())
+    s = driver.stats()
+    if s is None:
+        return
+    print(
+        f"hilgw driver egm: summary rx {s.rx_valid} tx {s.tx_count} bad {s.rx_bad} "
+        f"foreign {s.rx_foreign} lost {s.lost} dup {s.duplicates} late-order {s.reordered} "
+        f"sessions {s.session} reply_us_median {s.reply_us_median:.1f} "
+        f"reply_us_p99 {s.reply_us_p99:.1f} late_replies {s.late_replies} "
+        f"refused {s.refused_targets} {driver.endpoint.rt_note}".rstrip(),
+        flush=True,
+    )

@@ -158,6 +158,15 @@ def _finite_out(values: Sequence[float], what: str) -> None:
         raise SafetyError(f"{what}: non-finite value in {tuple(values)!r}; nothing sent")
 
 
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while n >= 0x80:
+        out.append((n & 0x7F) | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
 def _missing_required(msg: Any) -> None:
     if not msg.IsInitialized():
         missing = ", ".join(msg.FindInitializationErrors())
@@ -180,6 +189,7 @@ class EgmCodec:
         linear_external: tuple[bool, ...] = (True,),
         max_datagram_bytes: int = 4096,
         robot_profile: Profile | None = None,
+        fast_pose: bool = True,
     ) -> None:
         if max_datagram_bytes < 64:
             raise ValueError("max_datagram_bytes below 64 cannot hold an EgmRobot")
@@ -187,8 +197,13 @@ class EgmCodec:
         self.max_datagram_bytes = max_datagram_bytes
         # None: detect the force schema per datagram; else parse with that release's schema.
         self.robot_profile = robot_profile
+        # decode_robot_fast also validates feedBack.cartesian (pose mode needs it for a reply).
+        self.fast_pose = fast_pose
         self._robot = schema.EgmRobot()
         self._robot_rw6 = schema.EgmRobotRW6()
+        self._parsed: tuple[bytes, Any, bool] | None = None  # the last bytes validated, and how
+        self._peeked: tuple[bytes, Any] | None = None  # the last bytes only peeked at
+        self._old_seen = False
         self._sensor = schema.EgmSensor()
         self._path = schema.EgmSensorPathCorr()
 
@@ -224,8 +239,9 @@ class EgmCodec:
         """The part of an ``EgmRobot`` a reply needs, validated: header, feedBack, states.
 
         Checks size, parse, every required field and the header, and validates
-        ``feedBack`` and the states; the rest (planned, force, collision, RAPID
-        data, signals) is left at its defaults (``complete=False``) for
+        the feedBack joints and external joints (and pose, with ``fast_pose``)
+        and the states; the rest (feedBack's clocks, planned, force, collision,
+        RAPID data, signals) is left at its defaults (``complete=False``) for
         :meth:`complete_robot`, which the endpoint calls after the reply is out.
         """
         msg, old = self._parse_robot(data)
@@ -234,7 +250,7 @@ class EgmCodec:
             h.seqno,
             h.tm,
             h.mtype,
-            self._axes(msg.feedBack, "feedBack") if msg.HasField("feedBack") else None,
+            self._axes(msg.feedBack, "feedBack", full=False) if msg.HasField("feedBack") else None,
             None,
             _MOTOR[msg.motorState.state],
             _MCI[msg.mciState.state],
@@ -248,6 +264,7 @@ class EgmCodec:
     def complete_robot(self, data: bytes, fast: RobotDatagram) -> RobotDatagram:
         """Validate the rest of ``data`` (decoded by :meth:`decode_robot_fast` into ``fast``)."""
         msg, old = self._parse_robot(data)
+        fb = self._axes(msg.feedBack, "feedBack") if msg.HasField("feedBack") else None
         pl = self._axes(msg.planned, "planned") if msg.HasField("planned") else None
         force: tuple[float, ...] | None = None
         force_active: bool | None = None
@@ -274,6 +291,7 @@ class EgmCodec:
             dig = rd.digVal if rd.HasField("digVal") else None
             dnum = _values(rd.dnum, "RAPIDfromRobot.dnum", 1e300, MAX_DNUM)
         return fast._replace(
+            feedback=fb,
             planned=pl,
             utilization_pct=util,
             move_index=msg.moveIndex if msg.HasField("moveIndex") else None,
@@ -289,25 +307,67 @@ class EgmCodec:
             complete=True,
         )
 
+    def peek_robot(self, data: bytes) -> tuple[int, MciState]:
+        """``(seqno, MCI state)`` of an ``EgmRobot``: what classifying it and a steady reply need.
+
+        Only the parse and the header are checked here (the endpoint's hot
+        path); :meth:`decode_robot_fast` and :meth:`complete_robot` validate the
+        rest of the same ``bytes`` object without parsing it again.
+        """
+        n = len(data)
+        if n == 0 or n > self.max_datagram_bytes:
+            return self._parse_robot(data)[0].header.seqno, MciState.UNDEFINED  # raises
+        old = self.robot_profile.old_force if self.robot_profile is not None else self._old_seen
+        msg = self._robot_rw6 if old else self._robot
+        self._parsed = None
+        try:
+            msg.ParseFromString(data)
+        except ProtobufDecodeError as exc:
+            raise DecodeError(f"not an EgmRobot ({n} bytes): {exc}") from exc
+        h = msg.header
+        if not msg.HasField("header") or not h.HasField("seqno"):
+            raise DecodeError("EgmRobot without header.seqno")
+        self._peeked = (data, msg)
+        return h.seqno, _MCI[msg.mciState.state]
+
+    @staticmethod
+    def sensor_header(seqno: int, tm_ms: int, mtype: int = schema.MSGTYPE_CORRECTION) -> bytes:
+        """``EgmSensor.header`` (field 1) as bytes: the part of a reply that changes each cycle.
+
+        protobuf writes fields in number order, so ``sensor_header(...) +``
+        :meth:`encode_sensor_joints_body` ``(...)`` is exactly :meth:`encode_sensor_joints`.
+        """
+        inner = b"\x08" + _varint(seqno % UINT32) + b"\x10" + _varint(tm_ms % UINT32)
+        inner += bytes((0x18, mtype))
+        return bytes((0x0A, len(inner))) + inner
+
     def _parse_robot(self, data: bytes) -> tuple[Any, bool]:
+        parsed = self._parsed
+        if parsed is not None and parsed[0] is data:
+            return parsed[1], parsed[2]
+        self._parsed = None
+        peeked = self._peeked
+        self._peeked = None
         n = len(data)
         if n == 0:
             raise DecodeError("empty datagram")
         if n > self.max_datagram_bytes:
             raise DecodeError(f"datagram of {n} bytes exceeds {self.max_datagram_bytes}")
-        old = self.robot_profile is not None and self.robot_profile.old_force
+        # Without a profile, try the force schema seen last first (a controller's release does
+        # not change mid-run).
+        old = self.robot_profile.old_force if self.robot_profile is not None else self._old_seen
         msg = self._robot_rw6 if old else self._robot
         try:
-            msg.ParseFromString(data)
-            if (
-                self.robot_profile is None
-                and msg.HasField("measuredForce")
-                and len(UnknownFieldSet(msg.measuredForce))
-            ):
-                # Field 1 arrived with the wire type of the old `repeated double force`.
-                msg = self._robot_rw6
+            if peeked is None or peeked[0] is not data or peeked[1] is not msg:
                 msg.ParseFromString(data)
-                old = True
+            if self.robot_profile is None and msg.HasField("measuredForce"):
+                mf = msg.measuredForce
+                # The other force shape parses to no values, only unknown fields.
+                if not mf.force and mf.ByteSize() and (old or not mf.HasField("fcActive")):
+                    old = not old
+                    msg = self._robot_rw6 if old else self._robot
+                    msg.ParseFromString(data)
+                    self._old_seen = old
         except ProtobufDecodeError as exc:
             raise DecodeError(f"not an EgmRobot ({n} bytes): {exc}") from exc
         if not msg.IsInitialized():
@@ -315,9 +375,10 @@ class EgmCodec:
             raise DecodeError(f"missing required field(s): {missing}")
         if not msg.HasField("header") or not msg.header.HasField("seqno"):
             raise DecodeError("EgmRobot without header.seqno")
+        self._parsed = (data, msg, old)
         return msg, old
 
-    def _axes(self, m: Any, what: str) -> Axes:
+    def _axes(self, m: Any, what: str, full: bool = True) -> Axes:
         joints = None
         if m.HasField("joints"):
             joints_deg = _values(m.joints.joints, f"{what}.joints", MAX_ROTARY_DEG)
@@ -325,7 +386,11 @@ class EgmCodec:
         ext = None
         if m.HasField("externalJoints"):
             ext = self._ext_from_wire(m.externalJoints.joints, f"{what}.externalJoints")
-        pose = self._pose(m.cartesian, f"{what}.cartesian") if m.HasField("cartesian") else None
+        pose = None
+        if (full or self.fast_pose) and m.HasField("cartesian"):
+            pose = self._pose(m.cartesian, f"{what}.cartesian")
+        if not full:
+            return Axes(joints, ext, pose)
         clock = None
         if m.HasField("time"):
             if m.time.usec >= 1_000_000:
@@ -360,6 +425,7 @@ class EgmCodec:
         """Encode an ``EgmRobot`` with the fields ``profile``'s controller fills (emulator side)."""
         fields = profile.robot_fields
         msg = self._robot_rw6 if profile.old_force else self._robot
+        self._parsed = self._peeked = None
         msg.Clear()
         h = msg.header
         h.seqno = dg.seqno % UINT32
@@ -435,14 +501,24 @@ class EgmCodec:
         rapid_dnum: Sequence[float] = (),
     ) -> bytes:
         """An ``EgmSensor`` in joint mode (``mtype = CORRECTION``). SI in, deg/mm out."""
+        body = self.encode_sensor_joints_body(
+            joints_rad, external, speed_rad_s, speed_external, rapid_dnum
+        )
+        return self.sensor_header(seqno, tm_ms) + body
+
+    def encode_sensor_joints_body(
+        self,
+        joints_rad: Sequence[float],
+        external: Sequence[float] = (),
+        speed_rad_s: Sequence[float] | None = None,
+        speed_external: Sequence[float] | None = None,
+        rapid_dnum: Sequence[float] = (),
+    ) -> bytes:
+        """Everything of a joint-mode ``EgmSensor`` but its header (see :meth:`sensor_header`)."""
         _finite_out(joints_rad, "planned.joints")
         _finite_out(external, "planned.externalJoints")
         m = self._sensor
         m.Clear()
-        h = m.header
-        h.seqno = seqno % UINT32
-        h.tm = tm_ms % UINT32
-        h.mtype = schema.MSGTYPE_CORRECTION
         m.planned.joints.joints.extend(map(mul, joints_rad, repeat(_RAD)))
         if external:
             m.planned.externalJoints.joints.extend(self._ext_to_wire(external))

@@ -13,9 +13,10 @@ Lifecycle (``hilmsg.lifecycle``):
 
 Before its first valid target the driver holds; on a missed deadline of the
 application (targets stale for ``stale_after_s``) it holds the measured
-position; it never waits for the application. Targets come from a
-*target source*: any callable returning ``(target, rx_ns)`` or ``None``
-(:meth:`hilmsg.bus.Latest.get` is one), or :meth:`EgmDriver.submit`.
+position; it never waits for the application. Targets arrive through
+:meth:`EgmDriver.submit` (the bus subscription calls it on its own thread):
+each is checked there, against the limits and the targets before it, so the
+reply path only picks up the newest checked result.
 
 Feedback (:class:`~hilmsg.robot.RobotFeedback`) is kept as the newest value and
 handed to ``on_feedback`` on a separate dispatcher thread (newest first, older
@@ -24,6 +25,7 @@ ones dropped and counted), so a slow consumer never delays a reply.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import statistics
@@ -61,9 +63,6 @@ from hilmsg.robot import (
 
 log = logging.getLogger("hilgw.egm")
 
-JointSource = Callable[[], "tuple[RobotJointTarget, int] | None"]
-PoseSource = Callable[[], "tuple[RobotPoseTarget, int] | None"]
-
 
 @dataclass(frozen=True)
 class EgmDriverConfig:
@@ -93,6 +92,11 @@ class EgmDriverConfig:
     # Busy-wait this long either side of the next expected datagram (0: sleep in poll). Cuts
     # the thread's wake-up from the reply latency for up to 2 × spin_s of CPU per cycle.
     spin_s: float = 0.0
+    # Freeze what exists after start-up and run the cyclic collector only on the endpoint
+    # thread's own schedule (young generations, every health_period_s, after a reply),
+    # not whenever allocations trip it (runtime.md: gc.freeze + gc.disable while armed).
+    # Process-wide: for the driver's own process (the CLI sets it).
+    gc_freeze: bool = False
     # The interpreter's thread switch interval while the driver runs (CPython's 5 ms would
     # let any busy Python thread delay a reply by 5 ms). None leaves it alone.
     switch_interval_s: float | None = 0.0005
@@ -161,22 +165,22 @@ class EgmDriver:
     def __init__(
         self,
         config: EgmDriverConfig | None = None,
-        joint_targets: JointSource | None = None,
-        pose_targets: PoseSource | None = None,
         on_feedback: Callable[[RobotFeedback], None] | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.config = cfg = config or EgmDriverConfig()
         self.clock = clock
-        self._joint_source = joint_targets
-        self._pose_source = pose_targets
-        self._submitted: tuple[RobotJointTarget | RobotPoseTarget, int] | None = None
+        self._target: Setpoint | None = None  # the newest checked target
+        self._submit_lock = threading.Lock()
+        self._submit_codec = EgmCodec(linear_external=(True,) if cfg.has_track else ())
+        self._hold_body: tuple[tuple[float, ...], bytes] | None = None
         self._on_feedback = on_feedback
         profile = None if cfg.robotware == "auto" else Profile(cfg.robotware)
         self.codec = EgmCodec(
             linear_external=(True,) if cfg.has_track else (),
             max_datagram_bytes=cfg.max_datagram_bytes,
             robot_profile=profile,
+            fast_pose=cfg.mode == "pose",
         )
         self.link = LinkState(cfg.reorder_window, cfg.session_gap_s)
         self.streamer: JointStreamer | PoseStreamer
@@ -203,8 +207,6 @@ class EgmDriver:
         self._state = LifecycleState.UNCONFIGURED
         self._enabled = False
         self._held = threading.Event()
-        self._setpoint_key: tuple[int, int, int] | None = None
-        self._setpoint: Setpoint | None = None
         self._cmd: Command | None = None
         self._seq = 0
         self._feedback: RobotFeedback | None = None
@@ -219,6 +221,7 @@ class EgmDriver:
         self._next_health_ns = 0
         self._prev_counts = (0, 0, 0, 0)  # bad, refused, late replies, lost: for "recent" checks
         self._old_switch_interval: float | None = None
+        self._gc_was_enabled = False
 
     # --- lifecycle ---------------------------------------------------------------------------
     @property
@@ -236,6 +239,11 @@ class EgmDriver:
             self._old_switch_interval = sys.getswitchinterval()
             sys.setswitchinterval(min(self._old_switch_interval, self.config.switch_interval_s))
         self.endpoint.open()
+        if self.config.gc_freeze:
+            self._gc_was_enabled = gc.isenabled()
+            gc.collect()
+            gc.freeze()
+            gc.disable()
         self._stop.clear()
         if self._on_feedback is not None:
             self._dispatcher = threading.Thread(
@@ -288,6 +296,10 @@ class EgmDriver:
         if self._old_switch_interval is not None:
             sys.setswitchinterval(self._old_switch_interval)
             self._old_switch_interval = None
+        if self._gc_was_enabled:
+            gc.unfreeze()
+            gc.enable()
+            self._gc_was_enabled = False
         self._state = LifecycleState.CLOSED
 
     def __enter__(self) -> EgmDriver:
@@ -304,9 +316,22 @@ class EgmDriver:
         """The bound UDP address (the port the controller's UdpUc device must name)."""
         return self.endpoint.address
 
-    def submit(self, target: RobotJointTarget | RobotPoseTarget) -> None:
-        """Offer a target directly (instead of a target source). Never blocks."""
-        self._submitted = (target, self.clock())
+    def submit(self, target: RobotJointTarget | RobotPoseTarget, rx_ns: int | None = None) -> None:
+        """Offer the loop's newest target; checked here, on the caller's thread.
+
+        ``rx_ns`` is its arrival time on the driver's clock (default: now). A
+        target of the other mode is ignored. Never blocks on the endpoint.
+        """
+        rx = self.clock() if rx_ns is None else rx_ns
+        sp = self._to_setpoint(target, rx)
+        if sp is None:
+            return
+        with self._submit_lock:
+            sp = self.streamer.check(sp)
+            if not sp.refusal and not sp.hold and self.config.mode == "joint":
+                # Encoded here, off the reply path: streamed as is, only a header is added.
+                sp = sp._replace(wire=self._joint_body(self._submit_codec, sp.x, sp.xd))
+            self._target = sp
 
     @property
     def feedback(self) -> RobotFeedback | None:
@@ -336,26 +361,56 @@ class EgmDriver:
         return h
 
     # --- endpoint handler (endpoint thread) ----------------------------------------------------
+    def reply_quick(self, arrival: Arrival, rx_ns: int) -> bytes | None:
+        if arrival.kind == "session" or arrival.motion_start:
+            return None  # the streamer restarts from the measured position
+        target = self._target
+        cmd = self.streamer.quick(rx_ns, target, self._enabled)
+        if cmd is None:
+            return None
+        self._cmd = cmd
+        if target is not None and target.wire is not None and cmd.x is target.x:
+            link = self.link
+            return self.codec.sensor_header(link.next_seqno(), link.tm_ms(rx_ns)) + target.wire
+        return self._encode(cmd, rx_ns)
+
     def reply(self, dg: RobotDatagram, arrival: Arrival, rx_ns: int) -> bytes | None:
         measured = self._measured(dg)
         if arrival.kind == "session" or arrival.motion_start:
             self.streamer.reset(measured, rx_ns)
-        cmd = self.streamer.step(rx_ns, measured, self._target(), self._enabled)
+        cmd = self.streamer.step(rx_ns, measured, self._target, self._enabled)
         self._cmd = cmd
+        return self._encode(cmd, rx_ns)
+
+    def _joint_body(
+        self, codec: EgmCodec, x: tuple[float, ...], xd: tuple[float, ...] | None
+    ) -> bytes:
+        """The EgmSensor body (all but the header) commanding ``x`` with speeds ``xd``."""
+        track = self.config.has_track
+        if not self.config.speed_feedforward:
+            xd = None
+        elif xd is None:
+            xd = (0.0,) * 7
+        return codec.encode_sensor_joints_body(
+            x[:6],
+            x[6:7] if track else (),
+            xd[:6] if xd is not None else None,
+            xd[6:7] if (xd is not None and track) else None,
+        )
+
+    def _encode(self, cmd: Command, rx_ns: int) -> bytes:
         link = self.link
         seqno = link.next_seqno()
         tm = link.tm_ms(rx_ns)
         x, xd = cmd.x, cmd.xd
         track = self.config.has_track
         if self.config.mode == "joint":
-            return self.codec.encode_sensor_joints(
-                seqno,
-                tm,
-                x[:6],
-                x[6:7] if track else (),
-                xd[:6] if xd is not None else None,
-                xd[6:7] if (xd is not None and track) else None,
-            )
+            head = self.codec.sensor_header(seqno, tm)
+            if cmd.phase is Phase.HOLD:
+                if self._hold_body is None or self._hold_body[0] is not x:
+                    self._hold_body = (x, self._joint_body(self.codec, x, xd))
+                return head + self._hold_body[1]
+            return head + self._joint_body(self.codec, x, xd)
         pose = Pose((x[0], x[1], x[2]), (x[3], x[4], x[5], x[6]))
         return self.codec.encode_sensor_pose(
             seqno,
@@ -367,6 +422,7 @@ class EgmDriver:
         )
 
     def after_reply(self, dg: RobotDatagram, rx_ns: int, tx_ns: int) -> None:
+        self._measured(dg)  # a quick reply went out before this check: refuse the datagram now
         cmd = self._cmd
         assert cmd is not None
         if cmd.phase is Phase.HOLD:
@@ -402,23 +458,6 @@ class EgmDriver:
         if pose is None or pose.quat is None:
             raise DecodeError("pose mode: feedBack.cartesian without orientation")
         return (*pose.p_m, *pose.quat, track)
-
-    def _target(self) -> Setpoint | None:
-        got: tuple[RobotJointTarget | RobotPoseTarget, int] | None
-        source = self._joint_source if self.config.mode == "joint" else self._pose_source
-        got = source() if source is not None else None
-        sub = self._submitted
-        if sub is not None and (got is None or sub[1] > got[1]):
-            got = sub
-        if got is None:
-            return None
-        target, rx_ns = got
-        key = (id(target), target.seq, rx_ns)
-        if key == self._setpoint_key:
-            return self._setpoint
-        self._setpoint_key = key
-        self._setpoint = self._to_setpoint(target, rx_ns)
-        return self._setpoint
 
     def _to_setpoint(self, t: RobotJointTarget | RobotPoseTarget, rx_ns: int) -> Setpoint | None:
         track = t.track_m if self.config.has_track else self._fixed_track
@@ -501,6 +540,8 @@ class EgmDriver:
 
     def _refresh_health(self, now_ns: int) -> None:
         self._next_health_ns = now_ns + int(self.config.health_period_s * 1e9)
+        if self.config.gc_freeze:
+            gc.collect(1)
         link = self.link
         ep = self.endpoint
         st = self.streamer

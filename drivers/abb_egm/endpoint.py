@@ -13,10 +13,13 @@ state the application leaves for it (a target holder), so a slow application
 never delays a reply. Work that is not needed for the reply (feedback,
 statistics) happens after the ``sendto``.
 
-The reply needs only the header, ``feedBack`` and the states: those are decoded
-and validated first (:meth:`~drivers.abb_egm.codec.EgmCodec.decode_robot_fast`),
-the reply goes out, then the rest of the datagram is validated; a datagram
-that fails there is counted as malformed and never reaches the application.
+Before a reply the datagram is parsed and checked for its required fields and
+header (:meth:`~drivers.abb_egm.codec.EgmCodec.peek_robot`): seqno and MCI state
+classify it. A steady cycle (streaming a fresh checked target, or holding) is
+then answered at once; any other first decodes and validates the feedback
+(:meth:`~drivers.abb_egm.codec.EgmCodec.decode_robot_fast`). After the reply,
+the whole datagram is validated; one that fails is counted as malformed and
+nothing of it reaches the application.
 
 The seam, in the abb_libegm manner: socket (here) → handler (the driver's
 protocol session) → application API (:class:`~drivers.abb_egm.driver.EgmDriver`).
@@ -45,12 +48,16 @@ RECV_BUFFER = 65536  # far above the ~1054-byte largest EgmRobot: nothing is eve
 
 
 class Handler(Protocol):
+    def reply_quick(self, arrival: Arrival, rx_ns: int) -> bytes | None:
+        """The reply of a steady cycle, from the datagram's seqno and MCI state alone
+        (``arrival``); None: :meth:`reply` decides with the decoded feedback."""
+
     def reply(self, dg: RobotDatagram, arrival: Arrival, rx_ns: int) -> bytes | None:
         """The bytes to send for this datagram (None: send nothing). Raise DecodeError or
         SafetyError to refuse it."""
 
     def after_reply(self, dg: RobotDatagram, rx_ns: int, tx_ns: int) -> None:
-        """Runs after the reply has left (feedback, statistics)."""
+        """Runs after the reply has left (feedback, statistics); DecodeError refuses ``dg``."""
 
     def idle(self, now_ns: int) -> None:
         """Runs when no datagram arrived for a poll period (about 50 ms)."""
@@ -118,6 +125,7 @@ class EgmEndpoint:
         self.clock = clock
         self._sock: socket.socket | None = None
         self._wake_r, self._wake_w = -1, -1
+        self._more = select.poll()  # the socket alone: is another datagram queued?
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._log = _RateLimitedLog()
@@ -205,6 +213,8 @@ class EgmEndpoint:
         poller = select.poll()
         poller.register(sock.fileno(), select.POLLIN)
         poller.register(self._wake_r, select.POLLIN)
+        self._more = select.poll()
+        self._more.register(sock.fileno(), select.POLLIN)
         try:
             while not self._stop.is_set():
                 if self.spin_ns and self._spin(sock):
@@ -247,7 +257,8 @@ class EgmEndpoint:
         """Drain the socket and answer the newest fresh datagram; False if nothing was queued."""
         link = self.link
         clock = self.clock
-        newest: tuple[RobotDatagram, Arrival, int, tuple[str, int], bytes] | None = None
+        codec = self.codec
+        newest: tuple[Arrival, int, tuple[str, int], bytes] | None = None
         drained = 0
         while True:
             try:
@@ -266,32 +277,41 @@ class EgmEndpoint:
                 self._log.warn(
                     "foreign", f"EGM: datagram from foreign source {addr[0]}:{addr[1]}", rx_ns
                 )
-                continue
-            try:
-                dg = self.codec.decode_robot_fast(data)
-            except DecodeError as exc:
-                link.refuse("malformed")
-                self._log.warn("malformed", f"EGM: refused datagram: {exc}", rx_ns)
-                continue
-            arrival = link.arrive(dg, rx_ns)
-            if not arrival.fresh:
-                continue
-            if newest is not None:
-                self.stale_skipped += 1
-                # A motion start inside a drained backlog must not be lost.
-                if newest[1].motion_start and not arrival.motion_start:
-                    arrival = Arrival(arrival.kind, True)
-                if newest[1].kind == "session":
-                    arrival = Arrival("session", arrival.motion_start)
-            newest = (dg, arrival, rx_ns, addr, data)
+            else:
+                try:
+                    seqno, mci = codec.peek_robot(data)
+                except DecodeError as exc:
+                    link.refuse("malformed")
+                    self._log.warn("malformed", f"EGM: refused datagram: {exc}", rx_ns)
+                else:
+                    arrival = link.arrive(seqno, mci, rx_ns, len(data))
+                    if arrival.fresh:
+                        if newest is not None:
+                            self.stale_skipped += 1
+                            # A session or motion start inside a drained backlog is kept.
+                            prev = newest[0]
+                            if prev.kind == "session" or prev.motion_start:
+                                arrival = Arrival(
+                                    "session" if prev.kind == "session" else arrival.kind,
+                                    prev.motion_start or arrival.motion_start,
+                                )
+                        newest = (arrival, rx_ns, addr, data)
+            if not self._more.poll(0):  # nothing else queued: no failing recv needed
+                break
         if not drained:
             return False
         link.backlog_max = max(link.backlog_max, drained)
         if newest is None:
             return True
-        dg, arrival, rx_ns, addr, data = newest
+        arrival, rx_ns, addr, data = newest
+        dg: RobotDatagram | None = None
         try:
-            payload = self.handler.reply(dg, arrival, rx_ns)
+            # A steady cycle is answered from the target alone; anything else needs the
+            # robot's validated feedback first.
+            payload = self.handler.reply_quick(arrival, rx_ns)
+            if payload is None:
+                dg = codec.decode_robot_fast(data)
+                payload = self.handler.reply(dg, arrival, rx_ns)
         except (DecodeError, SafetyError) as exc:
             reason = "refused" if isinstance(exc, SafetyError) else "invalid"
             link.refuse(reason)
@@ -311,14 +331,22 @@ class EgmEndpoint:
         self.reply_ns.append(dt)
         if dt > self.reply_deadline_ns:
             self.late_replies += 1
-        # The reply used only the validated fast part; the rest is validated now. A failure
-        # is counted like any malformed datagram, and nothing of it reaches the application.
-        try:
-            full = self.codec.complete_robot(data, dg)
-        except DecodeError as exc:
-            link.refuse("malformed")
-            self._log.warn("malformed", f"EGM: refused datagram (after reply): {exc}", tx_ns)
-            return True
-        link.complete(full)
-        self.handler.after_reply(full, rx_ns, tx_ns)
+        self._after_reply(data, dg, rx_ns, tx_ns)
         return True
+
+    def _after_reply(self, data: bytes, dg: RobotDatagram | None, rx_ns: int, tx_ns: int) -> None:
+        """Validate the rest of the datagram, then feedback and statistics.
+
+        A failure is counted like any malformed datagram, and nothing of it
+        reaches the application.
+        """
+        codec = self.codec
+        try:
+            full = codec.complete_robot(
+                data, dg if dg is not None else codec.decode_robot_fast(data)
+            )
+            self.link.complete(full)
+            self.handler.after_reply(full, rx_ns, tx_ns)
+        except DecodeError as exc:
+            self.link.refuse("malformed")
+            self._log.warn("malformed", f"EGM: refused datagram (after reply): {exc}", tx_ns)

@@ -10,8 +10,9 @@ Keys (``hilmsg.keys.Keys``, prefix ``hil/<cell>``):
 ``alive/<process>``               liveliness   held while the node runs
 ================================  ===========  ====================================
 
-Subscriptions only store the newest target (``Bus.latest``): Zenoh's thread is
-never blocked and the endpoint thread reads the newest without waiting.
+Each target is checked on Zenoh's thread as it arrives (``EgmDriver.submit``,
+a few tens of µs, never blocking) and only the newest result is kept: the
+endpoint thread picks it up without waiting.
 Freshness is judged in-band by the driver (arrival time of each target), not by
 the liveliness token alone (a hung loop keeps its token for the whole lease).
 """
@@ -44,16 +45,13 @@ class EgmNode:
         self.keys = keys or Keys()
         self.process = process
         cfg = config or EgmDriverConfig()
-        self.joint_targets = bus.latest(self.keys.robot_joint_targets, RobotJointTarget)
-        self.pose_targets = bus.latest(self.keys.robot_pose_targets, RobotPoseTarget)
         self._feedback_pub = bus.publisher(self.keys.robot_feedback, RobotFeedback)
         self._health_pub = bus.publisher(self.keys.health("robot"), DeviceHealth)
-        self.driver = EgmDriver(
-            cfg,
-            joint_targets=self.joint_targets.get,
-            pose_targets=self.pose_targets.get,
-            on_feedback=self._feedback_pub.put,
-        )
+        self.driver = EgmDriver(cfg, on_feedback=self._feedback_pub.put)
+        if cfg.mode == "joint":
+            bus.subscribe(self.keys.robot_joint_targets, RobotJointTarget, self.driver.submit)
+        else:
+            bus.subscribe(self.keys.robot_pose_targets, RobotPoseTarget, self.driver.submit)
         self._stop = threading.Event()
         self._health_thread: threading.Thread | None = None
 

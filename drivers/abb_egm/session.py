@@ -47,6 +47,9 @@ class Arrival:
         return self.kind in ("new", "session")
 
 
+_STALE = {"dup": Arrival("dup"), "late": Arrival("late")}
+
+
 class LinkState:
     """Sessions, robot states and link counters. Written by one thread only."""
 
@@ -81,20 +84,20 @@ class LinkState:
         self.backlog_max = 0  # most datagrams drained at once
 
     # --- classification ----------------------------------------------------------------------
-    def arrive(self, dg: RobotDatagram, rx_ns: int) -> Arrival:
-        """Classify one valid datagram and update the robot states when it is fresh."""
+    def arrive(self, seqno: int, mci: MciState, rx_ns: int, size: int = 0) -> Arrival:
+        """Classify one datagram from its header seqno and MCI state (all a reply needs)."""
         self.rx_valid += 1
-        self.largest_datagram = max(self.largest_datagram, dg.size_bytes)
+        self.largest_datagram = max(self.largest_datagram, size)
         if self.last_rx_ns is None:
-            kind = self._new_session(dg.seqno, rx_ns)
+            kind = self._new_session(seqno, rx_ns)
         else:
             highest = self._seq.highest or 0
-            kind = self._seq.add(dg.seqno)
+            kind = self._seq.add(seqno)
             gap = rx_ns - self.last_rx_ns
             if kind == "reset":
-                kind = self._new_session(dg.seqno, rx_ns)
+                kind = self._new_session(seqno, rx_ns)
             elif kind in ("dup", "late") and (
-                gap >= self.session_gap_ns or (dg.seqno == 0 and highest >= RESTART_MIN_SEQNO)
+                gap >= self.session_gap_ns or (seqno == 0 and highest >= RESTART_MIN_SEQNO)
             ):
                 # Not a duplicate or a reordering after all: take it back from the old session.
                 self._seq.received -= 1
@@ -103,33 +106,33 @@ class LinkState:
                 else:
                     self._seq.reordered -= 1
                     self._seq.lost += 1
-                kind = self._new_session(dg.seqno, rx_ns)
+                kind = self._new_session(seqno, rx_ns)
         self.last_rx_ns = rx_ns
         if kind not in ("new", "session"):
-            return Arrival(kind)
+            return _STALE[kind]
         if self._last_fresh_ns is not None:
             self.last_period_ns = rx_ns - self._last_fresh_ns
         self._last_fresh_ns = rx_ns
         self.period.add(rx_ns)
-        motion_start = dg.mci is MciState.RUNNING and (
+        motion_start = mci is MciState.RUNNING and (
             kind == "session" or self.mci is not MciState.RUNNING
         )
         if motion_start:
             self.motion += 1
-        self.last = dg
-        self.motor = dg.motor
-        self.mci = dg.mci
-        self.rapid = dg.rapid
-        self.convergence_met = bool(dg.convergence_met)
+        self.mci = mci
         return Arrival(kind, motion_start)
 
     def complete(self, dg: RobotDatagram) -> None:
-        """The replied-to datagram, validated completely."""
+        """The replied-to datagram, validated completely: its states and counters."""
+        self.last = dg
+        self.motor = dg.motor
+        self.rapid = dg.rapid
+        self.convergence_met = bool(dg.convergence_met)
+        self.utilization_pct = dg.utilization_pct
         if dg.unknown_fields:
             self.unknown_field_datagrams += 1
         if dg.old_force_schema:
             self.old_force_datagrams += 1
-        self.utilization_pct = dg.utilization_pct
 
     def _new_session(self, seqno: int, rx_ns: int) -> str:
         if self.session:

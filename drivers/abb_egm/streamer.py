@@ -38,6 +38,8 @@ from dataclasses import dataclass
 from enum import IntEnum
 from itertools import repeat
 from operator import add, le, mul, sub
+from threading import Lock
+from typing import NamedTuple
 
 from drivers.abb_egm.limits import (
     AXES,
@@ -60,12 +62,12 @@ class Phase(IntEnum):
     RAMP_OUT = 3
 
 
-@dataclass(frozen=True, slots=True)
-class Setpoint:
+class Setpoint(NamedTuple):
     """A target in the streamer's space, SI.
 
     Joint mode: ``x`` = (A1..A6 rad, track m), ``xd`` = their speeds.
     Pose mode: ``x`` = (x, y, z m, qw, qx, qy, qz, track m), ``xd`` = (v m/s, ω rad/s, track m/s).
+    :meth:`_Streamer.check` returns it with ``checked`` set and, if refused, the reason.
     """
 
     x: Vector
@@ -75,10 +77,12 @@ class Setpoint:
     seq: int
     hold: bool = False
     reachable: bool = True
+    refusal: str = ""  # why check() refused it ("" when accepted)
+    checked: bool = False
+    wire: bytes | None = None  # the caller's encoding of streaming it as is (opaque here)
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
+class Command(NamedTuple):
     x: Vector
     xd: Vector | None  # speed reference to send (None: no feed-forward)
     phase: Phase
@@ -119,9 +123,10 @@ class _Streamer(ABC):
         self.phase = Phase.HOLD
         self._hold: Vector | None = None
         self._epoch_ns = -(2**62)
-        self._checked: tuple[int, int] | None = None
+        self._taken: tuple[int, int] | None = None
         self._current: Setpoint | None = None
         self._refusal = ""
+        self._check_lock = Lock()
         self._history: list[Setpoint] = []  # last accepted targets (stream checks)
         self._last: tuple[Vector, int] | None = None  # last command sent and its time
         self._prev: tuple[Vector, int] | None = None
@@ -136,34 +141,49 @@ class _Streamer(ABC):
         self.last_refusal = ""
 
     # --- public ------------------------------------------------------------------------------
+    def check(self, sp: Setpoint) -> Setpoint:
+        """Check one target against the limits and the targets before it; thread-safe.
+
+        Called on the producer's thread for every target as it arrives (so the
+        stream checks see the whole stream, and the reply path only picks the
+        result up). Returns ``sp`` marked checked, with the refusal reason if any.
+        """
+        with self._check_lock:
+            try:
+                if not sp.hold:
+                    if not sp.reachable:
+                        raise SafetyError("the loop marked the target unreachable")
+                    self._validate(sp, self._history)
+            except SafetyError as exc:
+                self.refused += 1
+                self.last_refusal = str(exc)
+                self._history.clear()
+                return sp._replace(refusal=str(exc), checked=True)
+            if sp.hold:
+                self._history.clear()
+            else:
+                self._history = [*self._history[-1:], sp]
+            return sp._replace(checked=True)
+
     def reset(self, measured: Vector, now_ns: int) -> None:
         """New session or motion start: HOLD at ``measured``; older targets are ignored."""
         self._enter_hold(measured)
         self._epoch_ns = now_ns
         self._current = None
-        self._checked = None
+        self._taken = None
         self._refusal = ""
-        self._history.clear()
         self._last = None
         self._prev = None
 
     def step(
         self, now_ns: int, measured: Vector, target: Setpoint | None, enabled: bool
     ) -> Command:
+        """One robot cycle: the command to send. ``target`` is the newest (checked or not)."""
         if self._hold is None:
             self.reset(measured, now_ns)
         self._take(target)
         cur = self._current
-        if self._refusal:
-            why = f"refused: {self._refusal}"
-        elif cur is None:
-            why = "no target"
-        elif now_ns - cur.rx_ns > self._stale_ns:
-            why = "stale target"
-        elif cur.hold:
-            why = "hold requested"
-        else:
-            why = ""
+        why = self._why(now_ns)
 
         if not enabled:
             if self.phase in (Phase.RAMP_IN, Phase.STREAM):
@@ -194,32 +214,95 @@ class _Streamer(ABC):
         self._prev, self._last = self._last, (cmd.x, now_ns)
         return cmd
 
+    def quick(self, now_ns: int, target: Setpoint | None, enabled: bool) -> Command | None:
+        """The command of a steady cycle, decided without the measured position.
+
+        Steady: STREAM with the newest target fresh and accepted, or HOLD with
+        nothing that would start a ramp. Returns what :meth:`step` would (its
+        state updated the same way), or None for every other case: then call
+        :meth:`step` with the measured position. This lets the endpoint answer
+        before it has decoded the robot's feedback.
+        """
+        if self._hold is None:
+            return None
+        if self.phase is Phase.STREAM:
+            if (
+                not enabled
+                or target is None
+                or not target.checked
+                or target.refusal
+                or target.hold
+                or target.rx_ns < self._epoch_ns
+                or now_ns - target.rx_ns > self._stale_ns
+            ):
+                return None
+            key = (target.seq, target.rx_ns)
+            cur: Setpoint | None = self._current
+            if key != self._taken:
+                self._taken = key
+                self._current = cur = self._canonical(target)
+            if cur is None:
+                return None
+            xd = cur.xd
+            if not self.config.speed_feedforward:
+                xd = None
+            elif xd is None:
+                xd = self._zero_rate()
+            cmd = Command(cur.x, xd, Phase.STREAM, "")
+            try:
+                self._guard(cmd, now_ns)
+            except SafetyError:
+                return None  # step() trips the guard and holds, with the reason
+            self._prev, self._last = self._last, (cmd.x, now_ns)
+            return cmd
+        if self.phase is Phase.HOLD:
+            if (
+                target is not None
+                and target.rx_ns >= self._epoch_ns
+                and (target.seq, target.rx_ns) != self._taken
+            ):
+                return None  # a new target: step() decides
+            why = self._why(now_ns)
+            if enabled and not why:
+                return None  # would ramp in
+            cmd = self._hold_command(why if enabled else "inactive")
+            self._prev, self._last = self._last, (cmd.x, now_ns)
+            return cmd
+        return None
+
     # --- internals ---------------------------------------------------------------------------
+    def _why(self, now_ns: int) -> str:
+        """Why the current target cannot be streamed ("" if it can)."""
+        cur = self._current
+        if self._refusal:
+            return f"refused: {self._refusal}"
+        if cur is None:
+            return "no target"
+        if now_ns - cur.rx_ns > self._stale_ns:
+            return "stale target"
+        if cur.hold:
+            return "hold requested"
+        return ""
+
     def _take(self, target: Setpoint | None) -> None:
         if target is None or target.rx_ns < self._epoch_ns:
             return
         key = (target.seq, target.rx_ns)
-        if key == self._checked:
+        if key == self._taken:
             return
-        self._checked = key
-        try:
-            if not target.hold:
-                if not target.reachable:
-                    raise SafetyError("the loop marked the target unreachable")
-                target = self._validate(target, self._history, self._last)
-        except SafetyError as exc:
-            self.refused += 1
-            self._refusal = str(exc)
-            self.last_refusal = self._refusal
+        self._taken = key
+        if not target.checked:
+            target = self.check(target)
+        if target.refusal:
+            self._refusal = target.refusal
             self._current = None
-            self._history.clear()
             return
         self._refusal = ""
-        self._current = target
-        if target.hold:
-            self._history.clear()
-        else:
-            self._history = [*self._history[-1:], target]
+        self._current = self._canonical(target)
+
+    def _canonical(self, sp: Setpoint) -> Setpoint:
+        """The target as it will be sent (pose mode: the quaternion's sign)."""
+        return sp
 
     def _enter_hold(self, measured: Vector) -> None:
         self.phase = Phase.HOLD
@@ -289,9 +372,9 @@ class _Streamer(ABC):
 
     # --- the space ---------------------------------------------------------------------------
     @abstractmethod
-    def _validate(
-        self, sp: Setpoint, history: list[Setpoint], last: tuple[Vector, int] | None
-    ) -> Setpoint: ...
+    def _validate(self, sp: Setpoint, history: list[Setpoint]) -> None:
+        """Raise SafetyError if ``sp`` is unsafe, given the accepted targets before it."""
+
     @abstractmethod
     def _clamp_hold(self, measured: Vector) -> Vector: ...
     @abstractmethod
@@ -349,9 +432,7 @@ class JointStreamer(_Streamer):
         self._speed_tol = tuple(v * (1.0 + self.limits.speed_tolerance) for v in self._speed)
         self._accel_tol = tuple(a * (1.0 + self.limits.accel_tolerance) for a in self._accel)
 
-    def _validate(
-        self, sp: Setpoint, history: list[Setpoint], last: tuple[Vector, int] | None
-    ) -> Setpoint:
+    def _validate(self, sp: Setpoint, history: list[Setpoint]) -> None:
         # One fused pass per check on the hot path; the check_* helpers name the violation.
         x = sp.x
         if len(x) != AXES or not _inside(x, self._lo, self._hi):
@@ -376,7 +457,6 @@ class JointStreamer(_Streamer):
                         a = self._rate(v0, v, 0.5 * (dt + dt0))
                         if not _within(a, self._accel_tol):
                             check_joint_rate(a, self._accel_tol, "target acceleration", "/s²")
-        return sp
 
     def _clamp_hold(self, measured: Vector) -> Vector:
         if len(measured) != AXES:
@@ -462,19 +542,12 @@ class PoseStreamer(_Streamer):
             limit = self._track[0] if x[7] < self._track[0] else self._track[1]
             raise LimitViolation(f"{what} track", x[7], limit, "m")
 
-    def _validate(
-        self, sp: Setpoint, history: list[Setpoint], last: tuple[Vector, int] | None
-    ) -> Setpoint:
-        self._check_pose(sp.x, "target")
-        q = sp.x[3:7]
-        norm = math.sqrt(sum(v * v for v in q))
+    def _validate(self, sp: Setpoint, history: list[Setpoint]) -> None:
+        x = sp.x
+        self._check_pose(x, "target")
+        norm = math.sqrt(sum(v * v for v in x[3:7]))
         if abs(norm - 1.0) > self.limits.quat_norm_tolerance:
             raise SafetyError(f"target quaternion norm {norm:.6g} is not 1")
-        q = tuple(v / norm for v in q)
-        ref = last[0][3:7] if last is not None else (history[-1].x[3:7] if history else None)
-        if ref is not None and sum(a * b for a, b in zip(q, ref, strict=True)) < 0:
-            q = tuple(-v for v in q)
-        x = (*sp.x[:3], *q, sp.x[7])
         if sp.xd is not None:
             if len(sp.xd) != 7:
                 raise SafetyError(f"speed feed-forward: {len(sp.xd)} values, expected 7")
@@ -484,7 +557,7 @@ class PoseStreamer(_Streamer):
             prev = history[-1]
             dt = (sp.stamp_ns - prev.stamp_ns) * 1e-9
             if dt > 0:
-                v = self._rate(prev.x, x, dt)
+                v = self._rate(prev.x, x, dt)  # the short way: sign-agnostic
                 self._check_speeds(v, 1.0 + self.limits.speed_tolerance, "target speed")
                 if len(history) == 2:
                     pp = history[-2]
@@ -495,7 +568,15 @@ class PoseStreamer(_Streamer):
                         limit = self.limits.accel_mps2 * (1.0 + self.limits.accel_tolerance)
                         if acc > limit:
                             raise LimitViolation("target acceleration", acc, limit, "m/s²")
-        return Setpoint(x, sp.xd, sp.stamp_ns, sp.rx_ns, sp.seq, sp.hold, sp.reachable)
+
+    def _canonical(self, sp: Setpoint) -> Setpoint:
+        q = sp.x[3:7]
+        norm = math.sqrt(sum(v * v for v in q))
+        q = tuple(v / norm for v in q)
+        last = self._last[0] if self._last is not None else self._hold
+        if last is not None and sum(a * b for a, b in zip(q, last[3:7], strict=True)) < 0:
+            q = tuple(-v for v in q)  # the same rotation, continuous with what was sent
+        return sp._replace(x=(*sp.x[:3], *q, sp.x[7]))
 
     def _check_speeds(self, rate: Vector, factor: float, what: str) -> None:
         lin = math.sqrt(rate[0] ** 2 + rate[1] ** 2 + rate[2] ** 2)

@@ -224,3 +224,46 @@ def test_seqno_wraps_modulo_2_32():
 
 def test_sample_keywords_cover_the_datagram():
     assert set(ROBOT_KW) <= set(RobotDatagram._fields)
+
+
+@given(
+    seqno=st.integers(0, 2**32 - 1),
+    tm=st.integers(0, 2**32 - 1),
+    q=six,
+    t=track,
+    ff=st.booleans(),
+)
+def test_header_plus_body_is_the_whole_sensor_message(seqno, tm, q, t, ff):
+    """The reply path adds a fresh header to a body encoded earlier: the bytes must match."""
+    speed = (0.1,) * 6 if ff else None
+    m = schema.EgmSensor()
+    m.header.seqno, m.header.tm, m.header.mtype = seqno, tm, schema.MSGTYPE_CORRECTION
+    m.planned.joints.joints.extend(math.degrees(v) for v in q)
+    m.planned.externalJoints.joints.append(t * 1e3)
+    if ff:
+        m.speedRef.joints.joints.extend([math.degrees(0.1)] * 6)
+        m.speedRef.externalJoints.joints.append(0.0)
+    by_protobuf = m.SerializeToString()
+    body = codec.encode_sensor_joints_body(q, (t,), speed, (0.0,) if ff else None)
+    assert codec.sensor_header(seqno, tm) + body == by_protobuf
+
+
+def test_peek_reads_seqno_and_mci_and_is_reused_by_the_full_decode():
+    data = codec.encode_robot(robot_datagram(seqno=42))
+    seqno, mci = codec.peek_robot(data)
+    assert (seqno, mci) == (42, MciState.RUNNING)
+    assert codec.decode_robot(data).seqno == 42
+    with pytest.raises(DecodeError):
+        codec.peek_robot(b"\xff\xff")
+    with pytest.raises(DecodeError, match="seqno"):
+        codec.peek_robot(b"\x28\x01")  # a valid message without a header
+
+
+def test_the_force_schema_is_remembered_and_switched_both_ways():
+    c = EgmCodec()
+    old = c.encode_robot(robot_datagram(), Profile.RW_6_08)
+    new = c.encode_robot(robot_datagram(), Profile.RW_7_16)
+    for data, is_old in ((old, True), (old, True), (new, False), (old, True), (new, False)):
+        back = c.decode_robot(data)
+        assert back.old_force_schema == is_old
+        assert back.force == (1.0, 2.0, 3.0, 0.0, 0.0, 0.0)

@@ -286,3 +286,39 @@ def test_pose_mode_ramp_in_blends_position_and_orientation():
     assert cmds[-1].x == pytest.approx(target)
     ramp = [c for c in cmds if c.phase is Phase.RAMP_IN]
     assert len(ramp) * 0.004 >= 3 * (math.pi / 2) / PoseLimits().angular_speed_rad_s - 0.01
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(event, min_size=5, max_size=100))
+def test_property_the_quick_path_decides_exactly_as_step(events):
+    """quick() (no measured position) must give what step() would, whenever it answers."""
+    a, b = streamer(), streamer()
+    t, seq, enabled = 0, 0, True
+    x = list(MEASURED)
+    target = None
+    for kind, arg in events:
+        if kind == "move":
+            x = [v + d for v, d in zip(x, arg, strict=True)]
+            seq += 1
+            target = sp(x, t, seq)
+        elif kind == "jump":
+            seq += 1
+            target = sp(arg, t, seq)
+        elif kind == "nan":
+            bad = list(x)
+            bad[arg] = math.nan
+            seq += 1
+            target = sp(bad, t, seq)
+        elif kind == "gap":
+            t += arg * CYCLE
+        elif kind == "toggle":
+            enabled = arg
+        checked_a = a.check(target) if target is not None else None
+        checked_b = b.check(target) if target is not None else None
+        fast = a.quick(t, checked_a, enabled)
+        if fast is None:
+            fast = a.step(t, MEASURED, checked_a, enabled)
+        full = b.step(t, MEASURED, checked_b, enabled)
+        assert fast == full
+        assert a.phase is b.phase
+        t += CYCLE
