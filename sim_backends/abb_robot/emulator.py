@@ -739,6 +739,9 @@ class EmulatedRobot:
         if sock is None:
             return
         target = (self.config.sensor_host, self.config.sensor_port)
+        # Stamped before sendto: on loopback the kernel delivers (and the receiver may
+        # answer) before sendto returns.
+        sent_ns = self.clock()
         try:
             sock.sendto(send.data, target)
         except OSError:
@@ -749,7 +752,7 @@ class EmulatedRobot:
             if self._awaiting:
                 self._counts["missed"] += 1
             self._awaiting = True
-            self._last_send_ns = self.clock()
+            self._last_send_ns = sent_ns
             spin_ns = int(self.config.reply_spin_s * 1e9)
             if spin_ns and self._sock is not None:
                 end = self._last_send_ns + spin_ns
