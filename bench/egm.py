@@ -44,9 +44,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration-s", type=float, default=60.0, help="per client (default 60)")
     parser.add_argument("--soak", action="store_true", help="10 minutes per client")
     parser.add_argument("--chunk-s", type=float, default=5.0, help="alternate every N s")
-    parser.add_argument("--spin-us", type=float, default=0.0, help="our driver's --spin-us")
+    from drivers.abb_egm.cli import RT_PRIORITY, SPIN_US
+
     parser.add_argument(
-        "--rt-priority", type=int, default=0, help="our driver's --rt-priority (SCHED_FIFO)"
+        "--spin-us", type=float, default=SPIN_US, help="our driver's --spin-us (its default)"
+    )
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=RT_PRIORITY,
+        help="our driver's --rt-priority (its default; 0: normal scheduling)",
+    )
+    parser.add_argument(
+        "--robot-rt-priority",
+        type=int,
+        default=20,
+        help="SCHED_FIFO priority of the emulated controller, the instrument (0: off)",
     )
     parser.add_argument("--no-peer", action="store_true", help="measure our driver only")
     parser.add_argument("--no-zenoh", action="store_true", help="driver without the bus (holds)")
@@ -116,7 +129,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     motion = MotionParams(
         max_speed_deviation_rad_s=math.radians(100.0), max_speed_deviation_mps=1.0, cond_time_s=1e9
     )
-    base = RobotEmulatorConfig(motion=motion, reply_spin_s=0.002, latency_samples=2_000_000)
+    base = RobotEmulatorConfig(
+        motion=motion,
+        reply_spin_s=0.002,
+        latency_samples=2_000_000,
+        rt_priority=args.robot_rt_priority,
+    )
     results: dict[str, dict[str, list[int]]] = {
         "ours": {"lat": [], "missed": [], "sent": []},
         "peer": {"lat": [], "missed": [], "sent": []},
@@ -175,6 +193,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "chunks_per_client": rounds,
         "driver_spin_us": args.spin_us,
         "driver_rt_priority": args.rt_priority,
+        "robot_rt_priority": args.robot_rt_priority,
         "driver_on_zenoh": not args.no_zenoh,
         "load_average_at_start": round(load_start, 2),
     }

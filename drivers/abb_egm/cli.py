@@ -29,6 +29,11 @@ from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
 from drivers.abb_egm.limits import JointLimits
 from hilmsg.errors import ConfigError
 
+# Measured with `hilgw bench egm` (BENCHMARKS.md): on a shared 2-core host these take the
+# reply's p99 from ~2.5 ms to under 1 ms; the library's own defaults leave both off.
+SPIN_US = 300.0
+RT_PRIORITY = 30
+
 
 def register_driver(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
@@ -77,15 +82,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--track-max-m", type=float, default=jl.track_max_m)
     g.add_argument("--track-speed-mps", type=float, default=jl.track_speed_mps)
     g.add_argument("--track-accel-mps2", type=float, default=jl.track_accel_mps2)
-    g = p.add_argument_group("real time")
+    g = p.add_argument_group("real time (the driver's own process; 0 turns each off)")
     g.add_argument(
         "--spin-us",
         type=float,
-        default=0.0,
-        help="busy-wait this long either side of the next expected datagram (default 0)",
+        default=SPIN_US,
+        help="busy-wait this long either side of the next expected datagram "
+        "(default %(default)s µs: at most 2 × that of CPU per cycle)",
     )
     g.add_argument(
-        "--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the UDP thread"
+        "--rt-priority",
+        type=int,
+        default=RT_PRIORITY,
+        help="SCHED_FIFO priority of the UDP thread (default %(default)s; without the "
+        "privilege it falls back to normal scheduling and says so)",
     )
     g.add_argument(
         "--no-gc-freeze",

@@ -14,9 +14,14 @@ Lifecycle (``hilmsg.lifecycle``):
 Before its first valid target the driver holds; on a missed deadline of the
 application (targets stale for ``stale_after_s``) it holds the measured
 position; it never waits for the application. Targets arrive through
-:meth:`EgmDriver.submit` (the bus subscription calls it on its own thread):
-each is checked there, against the limits and the targets before it, so the
-reply path only picks up the newest checked result.
+:meth:`EgmDriver.submit` from any thread (the bus subscription's): it only
+stores the newest and wakes the endpoint thread, which checks it against the
+limits and the targets before it and encodes it at once, between datagrams.
+
+Threads: the endpoint (``rt_priority``, SCHED_FIFO if allowed), the feedback
+dispatcher (one below), and the caller's. Everything that may hold the
+interpreter lock while the endpoint waits for it runs at real-time priority
+too, so an ordinary process preempting it cannot delay a reply.
 
 Feedback (:class:`~hilmsg.robot.RobotFeedback`) is kept as the newest value and
 handed to ``on_feedback`` on a separate dispatcher thread (newest first, older
@@ -25,9 +30,11 @@ ones dropped and counted), so a slow consumer never delays a reply.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import math
+import os
 import statistics
 import sys
 import threading
@@ -88,7 +95,7 @@ class EgmDriverConfig:
     offline_after_s: float = 0.5
     reply_deadline_s: float = 0.001
     health_period_s: float = 0.5
-    rt_priority: int = 0  # SCHED_FIFO priority of the endpoint thread (0: normal)
+    rt_priority: int = 0  # SCHED_FIFO priority of the endpoint thread (0: normal); helpers below
     # Busy-wait this long either side of the next expected datagram (0: sleep in poll). Cuts
     # the thread's wake-up from the reply latency for up to 2 × spin_s of CPU per cycle.
     spin_s: float = 0.0
@@ -157,6 +164,7 @@ class LinkStats:
     stale_holds: int
     last_refusal: str
     feedback_dropped: int
+    target_decode_errors: int
 
 
 class EgmDriver:
@@ -171,6 +179,9 @@ class EgmDriver:
         self.config = cfg = config or EgmDriverConfig()
         self.clock = clock
         self._target: Setpoint | None = None  # the newest checked target
+        self._offered: tuple[RobotJointTarget | RobotPoseTarget | bytes, int] | None = None
+        self._ingested: tuple[RobotJointTarget | RobotPoseTarget | bytes, int] | None = None
+        self.target_decode_errors = 0
         self._submit_lock = threading.Lock()
         self._submit_codec = EgmCodec(linear_external=(True,) if cfg.has_track else ())
         self._hold_body: tuple[tuple[float, ...], bytes] | None = None
@@ -317,19 +328,56 @@ class EgmDriver:
         return self.endpoint.address
 
     def submit(self, target: RobotJointTarget | RobotPoseTarget, rx_ns: int | None = None) -> None:
-        """Offer the loop's newest target; checked here, on the caller's thread.
+        """Offer the loop's newest target. Any thread; never blocks.
 
-        ``rx_ns`` is its arrival time on the driver's clock (default: now). A
-        target of the other mode is ignored. Never blocks on the endpoint.
+        ``rx_ns`` is its arrival time on the driver's clock (default: now). The
+        endpoint thread checks it against the limits and the targets before it
+        and encodes it as soon as it wakes (so no check ever runs on a thread of
+        lower priority that could hold the interpreter while preempted); only
+        the newest offer counts. A target of the other mode is ignored.
         """
-        rx = self.clock() if rx_ns is None else rx_ns
-        sp = self._to_setpoint(target, rx)
-        if sp is None:
+        self._offer((target, self.clock() if rx_ns is None else rx_ns))
+
+    def submit_raw(self, _key: str, payload: bytes, rx_ns: int) -> None:
+        """:meth:`submit` for an encoded target (``Bus.subscribe_raw``'s callback).
+
+        Even the decoding happens on the endpoint thread: the bus's thread holds
+        the interpreter for a store and a wake-up only.
+        """
+        self._offer((payload, rx_ns))
+
+    def _offer(self, offer: tuple[RobotJointTarget | RobotPoseTarget | bytes, int]) -> None:
+        self._offered = offer
+        if self.endpoint.running:
+            self.endpoint.notify()  # checked on the endpoint's (real-time) thread, at once
+        else:
+            self._ingest()
+
+    def wake(self) -> None:
+        self._ingest()
+
+    def _ingest(self) -> None:
+        """Check (and, in joint mode, encode) the newest offered target; endpoint thread."""
+        offered = self._offered
+        if offered is None or offered is self._ingested:
             return
         with self._submit_lock:
+            self._ingested = offered
+            target, rx_ns = offered
+            if isinstance(target, bytes):
+                cls = RobotJointTarget if self.config.mode == "joint" else RobotPoseTarget
+                try:
+                    target = cls.decode(target)
+                except DecodeError as exc:
+                    self.target_decode_errors += 1
+                    log.debug("EGM: undecodable target: %s", exc)
+                    return
+            sp = self._to_setpoint(target, rx_ns)
+            if sp is None:
+                return
             sp = self.streamer.check(sp)
             if not sp.refusal and not sp.hold and self.config.mode == "joint":
-                # Encoded here, off the reply path: streamed as is, only a header is added.
+                # Encoded now, off the reply path: streamed as is, only a header is added.
                 sp = sp._replace(wire=self._joint_body(self._submit_codec, sp.x, sp.xd))
             self._target = sp
 
@@ -362,6 +410,7 @@ class EgmDriver:
 
     # --- endpoint handler (endpoint thread) ----------------------------------------------------
     def reply_quick(self, arrival: Arrival, rx_ns: int) -> bytes | None:
+        self._ingest()
         if arrival.kind == "session" or arrival.motion_start:
             return None  # the streamer restarts from the measured position
         target = self._target
@@ -375,6 +424,7 @@ class EgmDriver:
         return self._encode(cmd, rx_ns)
 
     def reply(self, dg: RobotDatagram, arrival: Arrival, rx_ns: int) -> bytes | None:
+        self._ingest()
         measured = self._measured(dg)
         if arrival.kind == "session" or arrival.motion_start:
             self.streamer.reset(measured, rx_ns)
@@ -524,6 +574,11 @@ class EgmDriver:
             self._feedback_event.set()
 
     def _dispatch(self) -> None:
+        # Just below the endpoint: never preempted by ordinary processes while it holds the
+        # interpreter lock the endpoint may be waiting for.
+        if self.config.rt_priority > 1:
+            with contextlib.suppress(OSError, AttributeError):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.config.rt_priority - 1))
         delivered: RobotFeedback | None = None
         while not self._stop.is_set():
             self._feedback_event.wait(0.2)
@@ -585,6 +640,7 @@ class EgmDriver:
             feedback_dropped=max(0, self._feedback_made - self._feedback_delivered)
             if self._dispatcher is not None
             else 0,
+            target_decode_errors=self.target_decode_errors,
         )
         self._stats = stats
         counts = (

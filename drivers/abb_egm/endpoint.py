@@ -62,6 +62,9 @@ class Handler(Protocol):
     def idle(self, now_ns: int) -> None:
         """Runs when no datagram arrived for a poll period (about 50 ms)."""
 
+    def wake(self) -> None:
+        """Runs on this thread after :meth:`EgmEndpoint.notify` (new work from the application)."""
+
 
 class _RateLimitedLog:
     def __init__(self, period_s: float = 1.0) -> None:
@@ -126,6 +129,7 @@ class EgmEndpoint:
         self._sock: socket.socket | None = None
         self._wake_r, self._wake_w = -1, -1
         self._more = select.poll()  # the socket alone: is another datagram queued?
+        self._notified = False
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._log = _RateLimitedLog()
@@ -154,8 +158,23 @@ class EgmEndpoint:
             raise ConfigError(f"cannot bind UDP {self.bind_host}:{self.port}: {exc}") from exc
         self._sock = sock
         self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
         return self.address
+
+    def notify(self) -> None:
+        """Wake the thread to run ``handler.wake()`` (any thread; never blocks)."""
+        self._notified = True
+        if self._wake_w >= 0:
+            with contextlib.suppress(OSError):  # a full pipe already wakes it
+                os.write(self._wake_w, b"w")
+
+    def _wake(self) -> None:
+        self._notified = False
+        with contextlib.suppress(OSError):
+            while os.read(self._wake_r, 4096):
+                pass
+        self.handler.wake()
 
     @property
     def address(self) -> tuple[str, int]:
@@ -217,6 +236,8 @@ class EgmEndpoint:
         self._more.register(sock.fileno(), select.POLLIN)
         try:
             while not self._stop.is_set():
+                if self._notified:
+                    self._wake()
                 if self.spin_ns and self._spin(sock):
                     continue
                 if not poller.poll(50):
@@ -249,6 +270,8 @@ class EgmEndpoint:
                 self._serve(sock)
                 return True
         while self.clock() < end and not self._stop.is_set():
+            if self._notified:
+                self._wake()
             if self._serve(sock):
                 return True
         return True

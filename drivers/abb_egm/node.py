@@ -10,23 +10,25 @@ Keys (``hilmsg.keys.Keys``, prefix ``hil/<cell>``):
 ``alive/<process>``               liveliness   held while the node runs
 ================================  ===========  ====================================
 
-Each target is checked on Zenoh's thread as it arrives (``EgmDriver.submit``,
-a few tens of µs, never blocking) and only the newest result is kept: the
-endpoint thread picks it up without waiting.
+Zenoh's thread only hands each target's bytes over (``EgmDriver.submit_raw``:
+a store and a wake-up); the endpoint thread decodes, checks and encodes it at
+once, and only the newest counts.
 Freshness is judged in-band by the driver (arrival time of each target), not by
 the liveliness token alone (a hung loop keeps its token for the whole lease).
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import threading
 
 from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
 from hilmsg.bus import Bus
 from hilmsg.health import DeviceHealth
 from hilmsg.keys import Keys
-from hilmsg.robot import RobotFeedback, RobotJointTarget, RobotPoseTarget
+from hilmsg.robot import RobotFeedback
 
 log = logging.getLogger("hilgw.egm")
 
@@ -48,10 +50,8 @@ class EgmNode:
         self._feedback_pub = bus.publisher(self.keys.robot_feedback, RobotFeedback)
         self._health_pub = bus.publisher(self.keys.health("robot"), DeviceHealth)
         self.driver = EgmDriver(cfg, on_feedback=self._feedback_pub.put)
-        if cfg.mode == "joint":
-            bus.subscribe(self.keys.robot_joint_targets, RobotJointTarget, self.driver.submit)
-        else:
-            bus.subscribe(self.keys.robot_pose_targets, RobotPoseTarget, self.driver.submit)
+        key = self.keys.robot_joint_targets if cfg.mode == "joint" else self.keys.robot_pose_targets
+        bus.subscribe_raw(key, self.driver.submit_raw)
         self._stop = threading.Event()
         self._health_thread: threading.Thread | None = None
 
@@ -66,6 +66,10 @@ class EgmNode:
         self._health_thread.start()
 
     def _health_loop(self) -> None:
+        prio = self.driver.config.rt_priority - 2  # below the endpoint and the feedback thread
+        if prio > 0:
+            with contextlib.suppress(OSError, AttributeError):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
         period = self.driver.config.health_period_s
         while not self._stop.wait(period):
             try:

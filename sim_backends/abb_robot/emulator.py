@@ -38,6 +38,7 @@ import contextlib
 import heapq
 import logging
 import math
+import os
 import random
 import select
 import socket
@@ -97,6 +98,9 @@ class RobotEmulatorConfig:
     # Busy-wait up to this long for the reply after each datagram, so a reply is stamped the
     # moment it lands rather than when this thread wakes (the benchmark's instrument).
     reply_spin_s: float = 0.0
+    # SCHED_FIFO priority of the controller thread (0: normal). A real controller is a
+    # real-time system; the benchmark's instrument should not wait behind other processes.
+    rt_priority: int = 0
 
     def __post_init__(self) -> None:
         if not 0.001 <= self.cycle_s <= 0.1:
@@ -407,6 +411,11 @@ class EmulatedRobot:
     def _run(self) -> None:
         sock = self._sock
         assert sock is not None
+        if self.config.rt_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.config.rt_priority))
+            except (OSError, AttributeError) as exc:
+                log.warning("emulated robot: SCHED_FIFO unavailable (%s); normal scheduling", exc)
         period_ns = int(self.config.period_s * 1e9)
         next_ns = self.clock()
         try:

@@ -124,14 +124,14 @@ def test_loss_and_bursts_of_loss_are_counted_and_streaming_goes_on():
         try:
             r.wait_streaming()
             wait_sent(r, 250)
+            s = r.stats()
+            assert r.driver.feedback.streaming
         finally:
             feeder.stop()
-        s = r.stats()
         dropped = r.robot.status().dropped
         assert dropped > 10
         assert s.lost >= 0.8 * dropped and s.session == 1
         assert 0.02 < s.loss_ratio < 0.3
-        assert r.driver.feedback.streaming
 
 
 def test_duplicates_are_counted_and_not_answered_twice():

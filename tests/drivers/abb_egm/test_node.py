@@ -56,6 +56,9 @@ def test_node_on_the_in_memory_bus():
         wait_for(streaming, 3.0, "streaming feedback on the bus")
         wait_for(lambda: health.message is not None, 2.0, "health on the bus")
         assert health.message.device == "robot" and health.message.rx_count > 0
+        bus.deliver(KEYS.robot_joint_targets, b"not a target")
+        wait_for(lambda: node.driver.target_decode_errors == 1, 2.0, "a counted bad target")
+        wait_for(streaming, 3.0, "streaming on after the bad bytes")
     finally:
         node.close()
         robot.close()
