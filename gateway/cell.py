@@ -35,17 +35,25 @@ class CellGeometry:
 
 def build_geometry(cfg: CellConfig) -> CellGeometry:
     r = cfg.robot
+    k = r.plan_speed_fraction
     track = None
     if r.track:
         lo, hi = r.track_travel_m
         track = TrackParams(
             travel_min_m=lo,
             travel_max_m=hi,
-            speed_max_mps=r.track_speed_mps,
-            accel_max_mps2=r.track_accel_mps2,
+            speed_max_mps=k * r.track_speed_mps,
+            accel_max_mps2=k * r.track_accel_mps2,
         )
+    base = variant(r.variant)
+    # Planning limits: a fraction k of the speeds; the same ramp time keeps accelerations at k too.
+    planned = replace(
+        base,
+        speed_max_rad_s=tuple(k * v for v in base.speed_max_rad_s),
+        accel_ramp_s=r.accel_ramp_s,
+    )
     robot_config = RobotConfig(
-        variant=replace(variant(r.variant), accel_ramp_s=r.accel_ramp_s),
+        variant=planned,
         track=track,
         X_CB=r.base.matrix(),
         X_BR=r.pedestal.matrix(),

@@ -170,6 +170,9 @@ class RobotSection(_Model):
     # ABB publishes no accelerations: the IK (and the EGM driver's defaults,
     # drivers/abb_egm/limits.py) take full speed in this time: A1 75 °/s → 300 °/s².
     accel_ramp_s: float = Field(0.25, gt=0.05, le=5.0)
+    # The loop plans within this fraction of the datasheet speeds (and the track's), so the
+    # EGM driver's checks at the full speeds keep a margin for its ramps and for jitter.
+    plan_speed_fraction: float = Field(0.9, gt=0.1, le=1.0)
     # Where the emulated robot starts (A1..A6 in degrees, the track in m).
     home_deg: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 30.0, 0.0)
     home_track_m: float = 1.0

@@ -32,6 +32,7 @@ import contextlib
 import json
 import logging
 import math
+import sys
 import threading
 import time
 from collections import deque
@@ -307,6 +308,7 @@ class CellLoop:
         self._p_vehicle: Vec3 = (0.0, 0.0, 0.0)
         self._slot: int | None = None
         self._stamp_ns = 0
+        self._last_q: np.ndarray | None = None  # last moving command sent to the robot
 
     # ------------------------------------------------------------------ commands
 
@@ -360,6 +362,8 @@ class CellLoop:
     def _apply_commands(self) -> None:
         while self._commands:
             cmd = self._commands.popleft()
+            if cmd.seq == self.command_seq and cmd.kind != CommandKind.ABORT:
+                continue  # a re-published command already applied
             try:
                 self._apply(cmd)
                 self.last_refusal = ""
@@ -445,6 +449,7 @@ class CellLoop:
         self.armed = False
         self.flight = None
         self.ik_state = None
+        self._last_q = None
         self.t_s = 0.0
         self.detail = "disarmed"
         if self.phase != Phase.IDLE:
@@ -565,6 +570,8 @@ class CellLoop:
     def _send_robot(
         self, q: np.ndarray, qd: np.ndarray, verdict: Verdict, hold: bool = False
     ) -> None:
+        if not hold:
+            self._last_q = np.array(q)
         if self.geom.robot_config.track is not None:
             track, track_v, arm, arm_v = float(q[0]), float(qd[0]), q[1:], qd[1:]
         else:
@@ -595,10 +602,16 @@ class CellLoop:
         )
 
     def _hold_all(self, park: bool) -> None:
+        # Hold at the last commanded position (no jump back to the lagging measurement: the
+        # driver brings the robot to rest itself); before any command, at the measured one.
         fb = self.robot_fb.message
-        if fb is not None:
-            q = self._measured_q(fb)
-            self._send_robot(q, np.zeros_like(q), Verdict.REACHABLE, hold=True)
+        q_hold = (
+            self._last_q
+            if self._last_q is not None
+            else (self._measured_q(fb) if fb is not None else None)
+        )
+        if q_hold is not None:
+            self._send_robot(q_hold, np.zeros_like(q_hold), Verdict.REACHABLE, hold=True)
         sfb = self.stewart_fb.message
         if sfb is not None:
             self._send_stewart(
@@ -702,6 +715,9 @@ def run_loop(cfg: CellConfig, geom: CellGeometry, bus: Bus, stop: threading.Even
     """Run the loop on the wall clock at the configured rate until ``stop`` is set."""
     from gateway.rt import Periodic, try_realtime
 
+    # The bus's callback threads share the GIL with the cycle: hand it back within 0.5 ms
+    # (CPython's default 5 ms switch interval would delay a deadline by up to that much).
+    sys.setswitchinterval(0.0005)
     loop = CellLoop(cfg, geom, bus)
     keys = Keys(cfg.cell.name)
     bus.declare_alive(keys.alive("loop"))

@@ -225,6 +225,7 @@ class _Selection:
     overrides: dict[str, Any]
     seq: int
     by: str
+    published_ns: int = 0
 
 
 @dataclass
@@ -375,6 +376,39 @@ class GatewayService:
             self._was_armed = msg.armed
         if stop:
             self._stop_recording()
+        self._republish_selection(now)
+
+    # A command is a sample on a pub/sub bus: one published before the loop subscribed is
+    # lost. The selection is re-published (same seq: the loop skips a duplicate it has
+    # applied) until the loop acknowledges it.
+    selection_republish_s = 1.0
+
+    def _republish_selection(self, now: int) -> None:
+        with self._lock:
+            sel = self._selection
+            if sel is None or self._acknowledged(sel):
+                return
+            if now - sel.published_ns < self.selection_republish_s * 1e9:
+                return
+            sel.published_ns = now
+            pub = self._pub
+        if pub is None:
+            return
+        try:
+            pub.put(
+                MissionCommand(
+                    stamp_ns=now,
+                    seq=sel.seq,
+                    kind=CommandKind.SELECT_SCENARIO,
+                    scenario=sel.name,
+                    argument=json.dumps(sel.overrides),
+                    issued_by=sel.by,
+                    reason="re-published: not yet acknowledged",
+                )
+            )
+        except Exception as exc:
+            self.publish_errors += 1
+            log.error("re-publishing the selection failed: %r", exc)
 
     def _on_event(self, msg: MissionEvent, _rx_ns: int) -> None:
         with self._lock:
@@ -743,7 +777,9 @@ class GatewayService:
                 error=error,
             )
         with self._lock:
-            self._selection = _Selection(name=name, overrides=ov, seq=seq, by=who)
+            self._selection = _Selection(
+                name=name, overrides=ov, seq=seq, by=who, published_ns=self._clock()
+            )
         self._record(who, "select_scenario", detail, f"ok (command {seq})")
         return CommandResult(
             kind="SELECT_SCENARIO",

@@ -8,7 +8,8 @@ Processes (each its own OS process, joined over Zenoh; see ARCHITECTURE.md):
 * ``mavlink`` ``hilgw driver mavlink``
 * ``loop``    ``hilgw loop``
 
-Start order: the emulated cell, the drivers, the loop. Stop order is the
+Start order: the drivers (the EGM and HSP servers must answer the controllers'
+first datagrams), the emulated cell, the loop. Stop order is the
 reverse of what moves things: first the loop is told to abort and stopped
 (the drivers then see stale targets and hold), then the drivers (which ramp
 down and hold / park on SIGTERM), then the emulated cell. A process that
@@ -164,7 +165,9 @@ class Supervisor:
 
     def start(self) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.children = child_specs(self.cfg, self.cell_file)
+        specs = child_specs(self.cfg, self.cell_file)
+        rank = {"egm": 0, "stewart": 1, "mavlink": 2, "cell": 3, "loop": 4}
+        self.children = sorted(specs, key=lambda c: rank.get(c.name, 5))
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
         for c in self.children:
@@ -209,8 +212,8 @@ class Supervisor:
     def child(self, name: str) -> Child | None:
         return next((c for c in self.children if c.name == name), None)
 
-    def stop(self, timeout_s: float = 6.0) -> None:
-        """Loop first, then drivers, then the emulated cell. Idempotent."""
+    def stop(self, timeout_s: float = 6.0) -> list[tuple[str, int | None]]:
+        """Loop first, then drivers, then the emulated cell; (name, exit code) each. Idempotent."""
         self._stop.set()
         order = ["loop", "egm", "stewart", "mavlink", "cell"]
         for name in order:
@@ -227,3 +230,4 @@ class Supervisor:
                     c.proc.kill()
                 c.exit_code = c.proc.wait()
             log.info("stopped %s (exit %s)", c.name, c.exit_code)
+        return [(name, c.exit_code) for name in order if (c := self.child(name)) is not None]

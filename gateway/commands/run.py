@@ -2,35 +2,35 @@
 
 Examples::
 
-    hilgw run                         # the emulated cell; serve until Ctrl-C
-    hilgw run --fly paper             # ... and fly the paper's scenario once, then report
+    hilgw run                         # the emulated cell; serve REST + dashboard until Ctrl-C
+    hilgw run --fly paper             # ... and fly the paper's scenario once, then keep serving
     hilgw run --fly paper --exit      # the README's main job: fly, report, stop
     hilgw run --config my-cell.toml   # a real cell (devices named in the file)
 
-Ctrl-C or SIGTERM stops everything in a safe order (see gateway/supervisor.py).
+Every run is recorded (MCAP) and reported (PNG + report.md) in its run folder
+under the cell file's ``[recorder] dir``. Ctrl-C or SIGTERM stops everything in
+a safe order (see gateway/supervisor.py).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
-from gateway.config import CELLS_DIR, load_cell
+from gateway.config import CELLS_DIR, CellConfig, load_cell
 from gateway.supervisor import Supervisor
 from hilmsg.bus import ZenohBus
-from hilmsg.command import CommandKind, MissionCommand
-from hilmsg.errors import ConfigError, HilError
-from hilmsg.health import DeviceHealth, HealthState
+from hilmsg.errors import ConfigError, HilError, NotReady
 from hilmsg.keys import Keys
-from hilmsg.loop import LoopState, LoopStatus
 from hilmsg.mission import MissionEvent, Phase
 
 log = logging.getLogger("hilgw.run")
@@ -47,32 +47,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--fly", metavar="SCENARIO", default=None, help="select, arm and fly it once")
     p.add_argument("--exit", action="store_true", help="with --fly: stop once it is over")
     p.add_argument("--timeout", type=float, default=300.0, help="with --fly: give up after N s")
-    p.add_argument("--run-dir", type=Path, default=None, help="default runs/run-<time>")
-    p.add_argument("--log-level", default="INFO")
+    p.add_argument("--no-api", action="store_true", help="no REST API and dashboard")
+    p.add_argument("--log-level", default="WARNING", help="gateway log level (children: logs/)")
     p.set_defaults(func=run)
 
 
-class Watch:
-    """What the command line shows of the cell: status, events, health (bus callbacks)."""
+class Flight:
+    """The events of the run, printed as they come (bus callback)."""
 
     def __init__(self) -> None:
-        self.status: LoopStatus | None = None
-        self.state: LoopState | None = None
-        self.health: dict[str, DeviceHealth] = {}
         self.events: list[MissionEvent] = []
         self.touchdown: MissionEvent | None = None
         self.lock = threading.Lock()
-        self.changed = threading.Event()
-
-    def on_status(self, m: LoopStatus, _t: int) -> None:
-        self.status = m
-        self.changed.set()
-
-    def on_state(self, m: LoopState, _t: int) -> None:
-        self.state = m
-
-    def on_health(self, m: DeviceHealth, _t: int) -> None:
-        self.health[m.device] = m
 
     def on_event(self, m: MissionEvent, _t: int) -> None:
         with self.lock:
@@ -80,7 +66,60 @@ class Watch:
         if m.to_phase == Phase.TOUCHDOWN:
             self.touchdown = m
         print(f"  [{m.t_s:7.2f} s] {m.from_phase.name} → {m.to_phase.name}: {m.reason}", flush=True)
-        self.changed.set()
+
+
+class Reports:
+    """Writes the report of every closed recording on its own thread; remembers the last."""
+
+    def __init__(self, cfg: CellConfig) -> None:
+        self.cfg = cfg
+        self.done = threading.Event()
+        self.last: Any = None
+        self.error = ""
+
+    def on_closed(self, run_dir: Path) -> None:
+        threading.Thread(target=self._write, args=(run_dir,), name="report", daemon=True).start()
+
+    def _write(self, run_dir: Path) -> None:
+        from gateway.cell import build_geometry
+        from gateway.report import write_report
+
+        try:
+            geom = build_geometry(self.cfg)
+            self.last = write_report(
+                run_dir, robot_config=geom.robot_config, stewart_geometry=geom.platform
+            )
+        except Exception as exc:  # a report that fails must say so, not kill the gateway
+            log.exception("report of %s failed", run_dir)
+            self.error = f"report of {run_dir} failed: {exc}"
+        finally:
+            self.done.set()
+
+
+class SupervisorTable:
+    """The supervisor's children as the service's process table (names = liveliness tokens)."""
+
+    def __init__(self, sup: Supervisor) -> None:
+        self.sup = sup
+
+    def processes(self) -> list[Any]:
+        from gateway.service import ProcessInfo
+
+        return [
+            ProcessInfo(
+                name=c.alive_token or c.name,
+                pid=c.pid,
+                running=c.running,
+                exit_code=c.exit_code if c.exit_code is not None else _poll(c),
+                required=c.required,
+                restarts=c.restarts,
+            )
+            for c in self.sup.children
+        ]
+
+
+def _poll(child: Any) -> int | None:
+    return None if child.proc is None else child.proc.poll()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -90,9 +129,15 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"hilgw run: {exc}", file=sys.stderr)
         return 2
+    from gateway.api import create_app, resolve_credentials
+    from gateway.catalog import BuiltinCatalog
+    from gateway.recorder import Recorder
+    from gateway.service import GatewayService
+
     cell_file = (args.config or CELLS_DIR / "emulated.toml").resolve()
-    run_dir: Path = args.run_dir or Path("runs") / f"run-{time.strftime('%Y%m%d-%H%M%S')}"
-    run_dir.mkdir(parents=True, exist_ok=True)
+    session = time.strftime("%Y%m%d-%H%M%S")
+    record_dir = Path(cfg.recorder.dir)
+    logs = record_dir / f"session-{session}" / "logs"
     keys = Keys(cfg.cell.name)
     stop = threading.Event()
 
@@ -112,36 +157,59 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    seq = [0]
-    cmd_pub = bus.publisher(keys.mission_command, MissionCommand)
-
-    def command(kind: CommandKind, scenario: str = "", reason: str = "") -> None:
-        seq[0] += 1
-        cmd_pub.put(
-            MissionCommand(time.monotonic_ns(), seq[0], kind, scenario, "", "hilgw run", reason)
-        )
+    flight = Flight()
+    bus.subscribe(keys.mission_events, MissionEvent, flight.on_event)
+    reports = Reports(cfg)
+    recorder = Recorder(
+        bus,
+        keys,
+        record_dir,
+        flush_period_s=cfg.recorder.flush_period_s,
+        metadata={"cell": cfg.cell.name, "cell_file": str(cell_file)},
+        on_closed=reports.on_closed,
+    )
+    service: GatewayService | None = None
+    sup = Supervisor(cfg, cell_file, logs)
+    table = SupervisorTable(sup)
 
     def required_exit(name: str, code: int | None) -> None:
-        command(CommandKind.ABORT, reason=f"{name} exited ({code})")
-        print(f"hilgw run: {name} exited with code {code}: mission aborted", file=sys.stderr)
+        print(f"hilgw run: {name} exited with code {code}: aborting the mission", file=sys.stderr)
+        if service is not None:
+            service.abort("supervisor", f"{name} exited ({code})")
 
-    watch = Watch()
-    bus.subscribe(keys.loop_status, LoopStatus, watch.on_status)
-    bus.subscribe(keys.health_all, DeviceHealth, watch.on_health)
-    bus.subscribe(keys.mission_events, MissionEvent, watch.on_event)
-    sup = Supervisor(cfg, cell_file, run_dir / "logs", on_required_exit=required_exit)
+    sup.on_required_exit = required_exit
     bus.watch_alive(keys.alive_all, sup.on_alive)
+    server = None
     code = 0
     try:
-        print(
-            f"hilgw run: cell '{cfg.cell.name}' "
-            f"({'emulated: ' + ', '.join(cfg.emulated_devices) if cfg.any_emulated else 'real'})"
-            f", run folder {run_dir}",
-            flush=True,
+        recorder.attach()
+        service = GatewayService(
+            bus,
+            keys,
+            BuiltinCatalog(),
+            required_processes=[c.alive_token for c in _specs(cfg, cell_file) if c.alive_token],
+            required_devices=["robot", "stewart", "mavlink"],
+            process_table=table,
+            recorder=recorder,
+            audit_path=record_dir / "audit.jsonl",
         )
+        service.start()
+        emu = ", ".join(cfg.emulated_devices) if cfg.any_emulated else "none"
+        print(f"hilgw run: cell '{cfg.cell.name}' (emulated devices: {emu})", flush=True)
+        print(f"hilgw run: logs in {logs}, recordings and reports under {record_dir}", flush=True)
         sup.start()
+        if not args.no_api:
+            creds = resolve_credentials(cfg.api)
+            app = create_app(service, cfg, credentials=creds, recorder=recorder)
+            server = _serve(app, cfg)
+            url = f"http://{cfg.api.host}:{cfg.api.port}/"
+            print(f"hilgw run: dashboard {url}  (API docs {url}docs)", flush=True)
+            if creds.source == "generated for this run":
+                print(f"hilgw run: operator token (generated): {creds.token}", flush=True)
+            else:
+                print(f"hilgw run: operator token from {creds.source}", flush=True)
         if args.fly:
-            code = fly(args, watch, command, stop, run_dir)
+            code = fly(args, service, flight, reports, stop)
             if args.exit:
                 return code
         print("hilgw run: serving; Ctrl-C stops the cell", flush=True)
@@ -152,82 +220,135 @@ def run(args: argparse.Namespace) -> int:
         print(f"hilgw run: {exc}", file=sys.stderr)
         return 1
     finally:
-        command(CommandKind.SHUTDOWN, reason="the gateway is stopping")
+        if service is not None:
+            with contextlib.suppress(Exception):
+                service.shutdown("hilgw run", "the gateway is stopping")
         time.sleep(0.2)
-        sup.stop()
+        stopped = sup.stop()
+        print(
+            "hilgw run: stopped " + ", ".join(f"{name} (exit {code})" for name, code in stopped),
+            flush=True,
+        )
+        if server is not None:
+            server.should_exit = True
+        with contextlib.suppress(Exception):
+            recorder.close()
+        if service is not None:
+            with contextlib.suppress(Exception):
+                service.close()
         bus.close()
+
+
+def _specs(cfg: CellConfig, cell_file: Path) -> list[Any]:
+    from gateway.supervisor import child_specs
+
+    return child_specs(cfg, cell_file)
+
+
+def _serve(app: Any, cfg: CellConfig) -> Any:
+    """uvicorn on the configured address (loopback by default), on a thread."""
+    import uvicorn
+
+    config = uvicorn.Config(
+        app,
+        host=cfg.api.host,
+        port=cfg.api.port,
+        log_level="warning",
+        ws="websockets-sansio",
+        lifespan="off",
+    )
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 10.0
+    while not server.started and thread.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if not server.started:
+        raise ConfigError(
+            f"the REST API could not start on {cfg.api.host}:{cfg.api.port} (port in use?)"
+        )
+    return server
 
 
 def fly(
     args: argparse.Namespace,
-    watch: Watch,
-    send: Callable[..., None],
+    service: Any,
+    flight: Flight,
+    reports: Reports,
     stop: threading.Event,
-    run_dir: Path,
 ) -> int:
-    """Select, wait until ready, arm, follow the phases to the end; 0 when it touched down."""
+    """Select, wait until ready, arm through the service, follow to the end, report."""
     deadline = time.monotonic() + args.timeout
+    who = "hilgw run --fly"
     print(f"hilgw run: selecting '{args.fly}' and waiting for the cell...", flush=True)
-    selected_at = 0.0
+    selected = False
+    shown: list[str] = []
+    last_show = 0.0
     while not stop.is_set():
         if time.monotonic() > deadline:
-            print("hilgw run: timed out waiting for the cell to be ready", file=sys.stderr)
+            print(f"hilgw run: not ready after {args.timeout:.0f} s: {shown}", file=sys.stderr)
             return 1
-        st = watch.status
-        if st is None:
-            time.sleep(0.1)
-            continue
-        if st.scenario != args.fly and time.monotonic() - selected_at > 1.0:
-            send(CommandKind.SELECT_SCENARIO, args.fly)
-            selected_at = time.monotonic()
-        if st.scenario == args.fly and st.scenario_check == "" and _devices_ok(watch):
+        if not selected:
+            try:
+                service.select_scenario(args.fly, {}, who)
+                selected = True
+            except NotReady:
+                pass
+        status = service.status()
+        lp = status.loop
+        if (
+            lp is not None
+            and lp.scenario == args.fly
+            and lp.scenario_check not in ("", "checking", "no scenario selected")
+        ):
+            print(f"hilgw run: scenario not flyable: {lp.scenario_check}", file=sys.stderr)
+            return 1
+        if selected and not status.unmet:
             break
-        if st.scenario == args.fly and st.scenario_check not in ("", "checking"):
-            print(f"hilgw run: scenario not flyable: {st.scenario_check}", file=sys.stderr)
-            return 1
+        if status.unmet != shown and time.monotonic() - last_show > 2.0:
+            shown, last_show = status.unmet, time.monotonic()
+            print(f"  waiting: {'; '.join(shown)}", flush=True)
         time.sleep(0.1)
-    print("hilgw run: devices ready, scenario reachable: arming", flush=True)
-    send(CommandKind.ARM, args.fly, "hilgw run --fly")
+    else:
+        return 130
+    try:
+        service.arm(who)
+    except NotReady as exc:
+        print(f"hilgw run: arm refused: {exc}", file=sys.stderr)
+        return 1
+    print("hilgw run: armed", flush=True)
     armed_seen = False
     while not stop.is_set():
         if time.monotonic() > deadline:
-            print("hilgw run: timed out during the flight", file=sys.stderr)
-            send(CommandKind.ABORT, reason="timeout")
+            print("hilgw run: timed out during the flight: aborting", file=sys.stderr)
+            service.abort(who, "timeout")
             return 1
-        st = watch.status
-        if st is not None:
-            if st.armed:
-                armed_seen = True
-            if st.last_refusal and not armed_seen:
-                print(f"hilgw run: arm refused: {st.last_refusal}", file=sys.stderr)
-                return 1
-            if armed_seen and not st.armed:
-                break
-        watch.changed.wait(0.2)
-        watch.changed.clear()
-    st = watch.status
-    ok = watch.touchdown is not None and st is not None and st.phase != Phase.ABORT
-    summary = {
-        "scenario": args.fly,
-        "touchdown": watch.touchdown is not None,
-        "touchdown_t_s": None if watch.touchdown is None else watch.touchdown.t_s,
-        "final_phase": None if st is None else st.phase.name,
-        "detail": None if st is None else st.detail,
-        "missed_deadlines": None if st is None else st.missed_deadlines,
-        "lateness_us_p99": None if st is None else st.lateness_us_p99,
-        "events": [
-            {"t_s": e.t_s, "from": e.from_phase.name, "to": e.to_phase.name, "reason": e.reason}
-            for e in watch.events
-        ],
-    }
-    (run_dir / "flight.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"hilgw run: {'TOUCHDOWN' if ok else 'no touchdown'}; summary in {run_dir}/flight.json")
+        st = service.status()
+        if st.armed:
+            armed_seen = True
+        elif armed_seen:
+            break
+        time.sleep(0.1)
+    st = service.status()
+    ok = flight.touchdown is not None and st.phase != Phase.ABORT.name
+    print(f"hilgw run: {'TOUCHDOWN' if ok else 'no touchdown'} (phase {st.phase})", flush=True)
+    if reports.done.wait(60.0) and reports.last is not None:
+        r = reports.last
+        print(f"hilgw run: report {r.report_md}", flush=True)
+        summary = {
+            "scenario": args.fly,
+            "touchdown": flight.touchdown is not None,
+            "touchdown_t_s": None if flight.touchdown is None else flight.touchdown.t_s,
+            "final_phase": st.phase,
+            "events": [
+                {"t_s": e.t_s, "from": e.from_phase.name, "to": e.to_phase.name, "reason": e.reason}
+                for e in flight.events
+            ],
+            "report": str(r.report_md),
+            "metrics": r.metrics,
+        }
+        (Path(r.run_dir) / "flight.json").write_text(json.dumps(summary, indent=2, default=str))
+    else:
+        print(f"hilgw run: no report: {reports.error or 'not written within 60 s'}", flush=True)
+        ok = False
     return 0 if ok else 1
-
-
-def _devices_ok(watch: Watch) -> bool:
-    need = ("robot", "stewart", "mavlink")
-    return all(
-        d in watch.health and watch.health[d].state in (HealthState.OK, HealthState.DEGRADED)
-        for d in need
-    )

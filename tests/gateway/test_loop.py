@@ -8,7 +8,7 @@ import pytest
 from bench._perfect_cell import PerfectCell
 from controller.scenario import BUILTIN
 from gateway.loop import Mode
-from hilmsg.command import CommandKind
+from hilmsg.command import CommandKind, MissionCommand
 from hilmsg.mission import Phase
 from hilmsg.robot import Verdict
 from hilmsg.stewart import StewartCommand
@@ -111,3 +111,15 @@ def test_skipped_slots_advance_the_trajectory_by_all_of_them():
     cell.step(4)  # slots 2 and 3 were missed
     assert cell.loop._prep_t - t0 == pytest.approx(3 * 0.004)
     assert math.isclose((cell.targets[-1].stamp_ns - cell.targets[-2].stamp_ns) * 1e-9, 0.012)
+
+
+def test_a_republished_command_is_applied_once_but_abort_always():
+    cell = PerfectCell()
+    cell._cmd.put(MissionCommand(0, 7, CommandKind.SELECT_SCENARIO, "paper", "", "op", ""))
+    cell.step(0)
+    first = cell.loop.prepared
+    cell._cmd.put(
+        MissionCommand(0, 7, CommandKind.SELECT_SCENARIO, "paper", "", "op", "re-published")
+    )
+    cell.step(1)
+    assert cell.loop.prepared is first and cell.loop.command_seq == 7

@@ -214,3 +214,18 @@ def test_recording_starts_on_arm_and_stops_when_the_run_ends(tmp_path: Path) -> 
     assert rec.calls == ["start paper", "stop"]
     cell.service.reset("op")  # nothing open: no second stop
     assert rec.calls == ["start paper", "stop"]
+
+
+def test_a_selection_lost_before_the_loop_subscribed_is_republished_until_acknowledged() -> None:
+    cell = Cell()
+    cell.bring_up()
+    cell.loop.auto_ack = False
+    cell.service.select_scenario("paper", {}, "op")
+    first = cell.loop.commands[-1]
+    cell.loop.commands.clear()  # the loop was not there yet: the sample is lost
+    cell.clock.advance(1.5)
+    cell.loop.publish()  # the loop's first status (command_seq 0) triggers the re-publication
+    assert [c.seq for c in cell.loop.commands] == [first.seq]
+    assert cell.loop.commands[-1].kind == CommandKind.SELECT_SCENARIO
+    cell.loop.publish()  # within the re-publish period: nothing more
+    assert len(cell.loop.commands) == 1
