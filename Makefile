@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck unit sim bench clean
+.PHONY: run serve test lint typecheck unit sim bench clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -13,11 +13,18 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	@touch $@
 
+# The main job: the gateway with the emulated cell flies the paper's scenario through
+# EGM, the leg-length stream and MAVLink to TOUCHDOWN, records and reports it, and stops.
 run: $(STAMP)
-	$(BIN)/hilgw sim --scenario paper
+	$(BIN)/hilgw run --fly paper --exit
 
+# The gateway with the emulated cell, serving REST + dashboard until Ctrl-C.
+serve: $(STAMP)
+	$(BIN)/hilgw run
+
+# The paper's run on simulated time (no processes): CSV + figures in seconds.
 sim: $(STAMP)
-	$(BIN)/hilgw sim --scenario paper-moving
+	$(BIN)/hilgw sim --scenario paper
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
