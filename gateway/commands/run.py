@@ -323,11 +323,12 @@ def fly(
             print("hilgw run: timed out during the flight: aborting", file=sys.stderr)
             service.abort(who, "timeout")
             return 1
-        st = service.status()
-        if st.armed:
-            armed_seen = True
-        elif armed_seen:
-            break
+        lp = service.status().loop
+        if lp is not None and lp.fresh:  # a stale status (a stalled loop) decides nothing
+            if lp.armed:
+                armed_seen = True
+            elif armed_seen:
+                break
         time.sleep(0.1)
     st = service.status()
     ok = flight.touchdown is not None and st.phase != Phase.ABORT.name
