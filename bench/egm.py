@@ -61,6 +61,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=20,
         help="SCHED_FIFO priority of the emulated controller, the instrument (0: off)",
     )
+    parser.add_argument(
+        "--robot-spin-us",
+        type=float,
+        default=0.0,
+        help="the emulated controller busy-waits this long for each reply (default 0: it "
+        "sleeps; at SCHED_FIFO a spinning instrument starves a sensor sharing its core)",
+    )
     parser.add_argument("--no-peer", action="store_true", help="measure our driver only")
     parser.add_argument("--no-zenoh", action="store_true", help="driver without the bus (holds)")
 
@@ -131,7 +138,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     )
     base = RobotEmulatorConfig(
         motion=motion,
-        reply_spin_s=0.002,
+        reply_spin_s=args.robot_spin_us * 1e-6,
         latency_samples=2_000_000,
         rt_priority=args.robot_rt_priority,
     )
@@ -194,6 +201,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "driver_spin_us": args.spin_us,
         "driver_rt_priority": args.rt_priority,
         "robot_rt_priority": args.robot_rt_priority,
+        "robot_spin_us": args.robot_spin_us,
         "driver_on_zenoh": not args.no_zenoh,
         "load_average_at_start": round(load_start, 2),
     }

@@ -332,9 +332,11 @@ class EgmDriver:
 
         ``rx_ns`` is its arrival time on the driver's clock (default: now). The
         endpoint thread checks it against the limits and the targets before it
-        and encodes it as soon as it wakes (so no check ever runs on a thread of
-        lower priority that could hold the interpreter while preempted); only
-        the newest offer counts. A target of the other mode is ignored.
+        and encodes it as soon as it wakes, right after answering any datagram
+        already queued (so no check ever runs on a thread of lower priority
+        that could hold the interpreter while preempted, and none delays a
+        reply); only the newest offer counts. A target of the other mode is
+        ignored.
         """
         self._offer((target, self.clock() if rx_ns is None else rx_ns))
 
@@ -410,7 +412,6 @@ class EgmDriver:
 
     # --- endpoint handler (endpoint thread) ----------------------------------------------------
     def reply_quick(self, arrival: Arrival, rx_ns: int) -> bytes | None:
-        self._ingest()
         if arrival.kind == "session" or arrival.motion_start:
             return None  # the streamer restarts from the measured position
         target = self._target
@@ -424,7 +425,6 @@ class EgmDriver:
         return self._encode(cmd, rx_ns)
 
     def reply(self, dg: RobotDatagram, arrival: Arrival, rx_ns: int) -> bytes | None:
-        self._ingest()
         measured = self._measured(dg)
         if arrival.kind == "session" or arrival.motion_start:
             self.streamer.reset(measured, rx_ns)

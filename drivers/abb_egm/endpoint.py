@@ -9,17 +9,19 @@ packets have been seen on real cells), refuses the foreign, malformed and
 stale ones (each counted by reason, logged at most once a second per reason),
 and replies once, to the newest fresh datagram, with what the handler
 returns. The handler runs on this thread and must not block; it only reads
-state the application leaves for it (a target holder), so a slow application
-never delays a reply. Work that is not needed for the reply (feedback,
-statistics) happens after the ``sendto``.
+state the application leaves for it (the newest target, handed over with
+:meth:`EgmEndpoint.notify`), so a slow application never delays a reply.
+Work that is not needed for the reply (feedback, statistics) happens after
+the ``sendto``.
 
-Before a reply the datagram is parsed and checked for its required fields and
-header (:meth:`~drivers.abb_egm.codec.EgmCodec.peek_robot`): seqno and MCI state
+Before a reply the datagram is parsed and its header checked
+(:meth:`~drivers.abb_egm.codec.EgmCodec.peek_robot`): seqno and MCI state
 classify it. A steady cycle (streaming a fresh checked target, or holding) is
-then answered at once; any other first decodes and validates the feedback
-(:meth:`~drivers.abb_egm.codec.EgmCodec.decode_robot_fast`). After the reply,
-the whole datagram is validated; one that fails is counted as malformed and
-nothing of it reaches the application.
+then answered at once, from the target alone; any other first decodes and
+validates the feedback (:meth:`~drivers.abb_egm.codec.EgmCodec.decode_robot_fast`).
+After the reply the whole datagram is validated (required fields, counts,
+finite values, units); one that fails is counted as malformed and nothing of
+it reaches the application.
 
 The seam, in the abb_libegm manner: socket (here) → handler (the driver's
 protocol session) → application API (:class:`~drivers.abb_egm.driver.EgmDriver`).
@@ -236,14 +238,16 @@ class EgmEndpoint:
         self._more.register(sock.fileno(), select.POLLIN)
         try:
             while not self._stop.is_set():
+                # A queued datagram is answered before the application's new work is taken
+                # in: the reply goes out with what was ready when it arrived.
+                if self.spin_ns and self._spin(sock):
+                    pass
+                elif not poller.poll(50):
+                    self.handler.idle(self.clock())
+                else:
+                    self._serve(sock)
                 if self._notified:
                     self._wake()
-                if self.spin_ns and self._spin(sock):
-                    continue
-                if not poller.poll(50):
-                    self.handler.idle(self.clock())
-                    continue
-                self._serve(sock)
         except BaseException as exc:  # the thread must say why it died
             self.error = exc
             log.exception("EGM endpoint thread died")
@@ -270,10 +274,10 @@ class EgmEndpoint:
                 self._serve(sock)
                 return True
         while self.clock() < end and not self._stop.is_set():
-            if self._notified:
-                self._wake()
             if self._serve(sock):
                 return True
+            if self._notified:
+                self._wake()
         return True
 
     def _serve(self, sock: socket.socket) -> bool:
