@@ -8,6 +8,7 @@ matrix, so forward∘inverse is the identity by construction (and tested).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,9 +62,12 @@ class Mixer:
         return _mul(self.m_inv, u)
 
     def rotor_speeds(self, u: Vec4) -> tuple[Vec4, bool]:
-        """Rotor speeds realising U, each Ωi² clipped to [Ωmin², Ωmax²].
+        """Rotor speeds realising U, prioritised at saturation. Returns (speeds, saturated).
 
-        Returns the speeds and whether any rotor saturated.
+        When some Ωi² leave [Ωmin², Ωmax²] (``allocate``): roll and pitch torque
+        first, then thrust, then yaw, so that an attitude is never lost to rotor
+        clipping (clipping each rotor alone can reverse a torque). Feasible
+        demands are realised exactly.
         """
         lo = self.speed_min_rad_s * self.speed_min_rad_s
         hi = self.speed_max_rad_s * self.speed_max_rad_s
@@ -72,6 +76,8 @@ class Mixer:
             # Round-off of the inverse is not saturation: allow 1e-9 of the range.
             eps = 1e-9 * hi
             saturated = not (lo - eps <= min(s1, s2, s3, s4) and max(s1, s2, s3, s4) <= hi + eps)
+            if saturated:
+                s1, s2, s3, s4 = self.allocate(u, lo, hi)
             s1 = lo if s1 < lo else (hi if s1 > hi else s1)
             s2 = lo if s2 < lo else (hi if s2 > hi else s2)
             s3 = lo if s3 < lo else (hi if s3 > hi else s3)
@@ -80,6 +86,60 @@ class Mixer:
             saturated = False
         sqrt = math.sqrt
         return (sqrt(s1), sqrt(s2), sqrt(s3), sqrt(s4)), saturated
+
+    def allocate(self, u: Vec4, lo: float, hi: float) -> Vec4:
+        """Ω² for an infeasible U: roll/pitch torque first (scaled only if it alone cannot be
+        met), then the thrust nearest to U1, then as much yaw torque as keeps that thrust
+        (yaw costs the most rotor speed: cq ≪ cf·arm).
+
+        Ω² = T·c + τ with c = M⁻¹'s U1 column (> 0) and τ = M⁻¹·(0, U2, U3, U4): for a
+        torque part τ the thrusts that fit form the interval
+        [maxᵢ (lo − τᵢ)/cᵢ, minᵢ (hi − τᵢ)/cᵢ], linear in a scale of τ.
+        """
+        m = self.m_inv
+        c = (m[0][0], m[1][0], m[2][0], m[3][0])
+        rp = _mul(m, (0.0, u[1], u[2], 0.0))
+        yw = _mul(m, (0.0, 0.0, 0.0, u[3]))
+
+        def interval(a: float, b: float) -> tuple[float, float]:
+            tau = [a * rp[i] + b * yw[i] for i in range(4)]
+            t_lo = max((lo - tau[i]) / c[i] for i in range(4))
+            t_hi = min((hi - tau[i]) / c[i] for i in range(4))
+            return t_lo, t_hi
+
+        def largest(f: Callable[[float], tuple[float, float]]) -> float:
+            a, b = 0.0, 1.0  # f(a) feasible, f(b) not
+            for _ in range(12):
+                mid = 0.5 * (a + b)
+                t_lo, t_hi = f(mid)
+                if t_lo <= t_hi:
+                    a = mid
+                else:
+                    b = mid
+            return a
+
+        u1 = u[0]
+        k_rp, k_yaw = 1.0, 0.0
+        t_lo, t_hi = interval(1.0, 0.0)
+        if t_lo > t_hi:
+            # Roll and pitch alone exceed the rotors: scale them, no yaw.
+            k_rp = largest(lambda a: interval(a, 0.0))
+        elif t_lo <= u1 <= t_hi:
+            # Thrust and roll/pitch fit: as much yaw as keeps the thrust.
+            def keeps_thrust(b: float) -> tuple[float, float]:
+                lo_b, hi_b = interval(1.0, b)
+                return (0.0, 1.0) if lo_b <= u1 <= hi_b else (1.0, 0.0)
+
+            k_yaw = 1.0 if keeps_thrust(1.0)[0] == 0.0 else largest(keeps_thrust)
+        t_lo, t_hi = interval(k_rp, k_yaw)
+        # The thrust as near the demand as the interval allows.
+        T = u[0] if t_lo <= u[0] <= t_hi else (t_lo if u[0] < t_lo else t_hi)
+        return (
+            T * c[0] + k_rp * rp[0] + k_yaw * yw[0],
+            T * c[1] + k_rp * rp[1] + k_yaw * yw[1],
+            T * c[2] + k_rp * rp[2] + k_yaw * yw[2],
+            T * c[3] + k_rp * rp[3] + k_yaw * yw[3],
+        )
 
 
 def _rows(a: np.ndarray) -> tuple[Vec4, Vec4, Vec4, Vec4]:

@@ -66,3 +66,23 @@ def test_saturation_clips_each_rotor_and_reports_it():
 
 def test_gyro_residual_sign_convention():
     assert gyro_residual((1.0, 2.0, 3.0, 4.0)) == -1 + 2 - 3 + 4
+
+
+@given(
+    st.tuples(st.floats(0, 2000), st.floats(-150, 150), st.floats(-150, 150), st.floats(-10, 10))
+)
+def test_at_saturation_the_speeds_stay_in_range_and_roll_pitch_keep_their_sign(u):
+    w, _ = MIX.rotor_speeds(u)
+    assert all(0.0 <= x <= 500.0 + 1e-9 for x in w)
+    got = MIX.forward(w)
+    for i in (1, 2):  # roll and pitch torque never reversed (clipping alone can)
+        assert got[i] * u[i] >= -1e-6 * max(1.0, abs(u[i]))
+
+
+def test_at_saturation_roll_and_pitch_come_before_thrust_and_thrust_before_yaw():
+    # A large roll/pitch demand with high thrust: the torques are met, the thrust gives.
+    got = MIX.forward(MIX.rotor_speeds((562.0, -60.0, 60.0, -6.0))[0])
+    assert got[1] == pytest.approx(-60.0, abs=1e-6) and got[2] == pytest.approx(60.0, abs=1e-6)
+    # Thrust and roll fit, yaw does not: the yaw is reduced, the thrust kept.
+    got = MIX.forward(MIX.rotor_speeds((400.0, 10.0, 5.0, 6.0))[0])
+    assert got[0] == pytest.approx(400.0, rel=1e-6) and 0.0 < got[3] < 6.0
