@@ -4,6 +4,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 from hilmsg.codec import Message
+from hilmsg.frames import Vec3
 
 
 class Phase(IntEnum):
@@ -31,3 +32,24 @@ class MissionEvent(Message):
     from_phase: Phase
     to_phase: Phase
     reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class DeckReport(Message):
+    """A coarse report of where the deck is (a ship's own GPS/AIS, or a surveyed pad).
+
+    What SEARCH navigates toward before the camera sees the marker. Frame W,
+    SI. ``sigma_p_m`` (horizontal, per axis), ``sigma_z_m`` (vertical) and
+    ``sigma_v_mps`` are 1σ of the report itself (a surveyed static pad:
+    centimetres; a ship's GPS: metres horizontally, the deck's height above
+    the sea known to decimetres).
+    """
+
+    TYPE_ID = 0x0404
+    stamp_ns: int  # time the position was valid, gateway clock
+    seq: int
+    p_WD_m: Vec3  # deck (landing spot) position in W
+    v_WD_mps: Vec3
+    sigma_p_m: float
+    sigma_z_m: float
+    sigma_v_mps: float
