@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -11,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 from controller.closed_loop import Trace
 
@@ -142,3 +144,213 @@ def all_figures(trace: Trace, folder: Path) -> list[Path]:
         inputs(trace, folder / "inputs.png"),
         errors(trace, folder / "errors.png"),
     ]
+
+
+# --- the whole loop on estimates (hilgw sim) -----------------------------------------------------
+
+PHASE_COLOURS = {
+    "IDLE": "#cccccc",
+    "SEARCH": "#9ecae1",
+    "TRACK": "#6baed6",
+    "OBSERVE": "#fdae6b",
+    "APPROACH": "#31a354",
+    "TOUCHDOWN": "#006d2c",
+    "FOLLOW": "#74c476",
+    "MISSED_APPROACH": "#e6550d",
+    "ABORT": "#de2d26",
+    "HOLD": "#756bb1",
+    "PREPARE": "#bdbdbd",
+}
+
+
+def estimation(t: np.ndarray, cols: dict[str, np.ndarray], path: Path) -> Path:
+    """Vehicle and deck-relative estimation errors with the filters' ±3σ."""
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    for ax_name in "xyz":
+        err = cols[f"{ax_name}_est_m"] - cols[f"{ax_name}_m"]
+        (line,) = axes[0].plot(t, err, lw=1.0, label=f"e_{ax_name}")
+        s = 3.0 * cols[f"sigma_{ax_name}_m"]
+        axes[0].fill_between(t, -s, s, color=line.get_color(), alpha=0.12)
+    axes[0].set_ylabel("vehicle position error [m]\n(±3σ shaded)")
+    axes[0].legend(ncol=3, fontsize=8)
+    for ax_name in "xyz":
+        err = cols[f"rel_{ax_name}_est_m"] - cols[f"rel_{ax_name}_m"]
+        (line,) = axes[1].plot(t, 100.0 * err, lw=1.0, label=f"e_{ax_name}")
+        s = 300.0 * cols[f"sigma_rel_{ax_name}_m"]
+        axes[1].fill_between(t, -s, s, color=line.get_color(), alpha=0.12)
+    axes[1].set_ylabel("deck-relative error [cm]\n(±3σ shaded)")
+    lim = np.nanpercentile(np.abs(100.0 * (cols["rel_z_est_m"] - cols["rel_z_m"])), 99)
+    if np.isfinite(lim) and lim > 0:
+        axes[1].set_ylim(-3 * lim, 3 * lim)
+    axes[1].legend(ncol=3, fontsize=8)
+    axes[2].plot(t, cols["heave_m"], color=_COLOURS["deck"], label="deck heave (truth)")
+    axes[2].plot(t, cols["heave_est_m"], "--", color=_COLOURS["ref"], label="heave bank estimate")
+    lost = cols["marker_age_s"] > 0.2
+    if np.any(lost):
+        y0, y1 = axes[2].get_ylim()
+        axes[2].fill_between(t, y0, y1, where=lost, color="k", alpha=0.08, label="marker not seen")
+    axes[2].set_ylabel("heave [m]")
+    axes[2].legend(fontsize=8)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle("Estimation: error-state EKF and deck estimator")
+    return _save(fig, path)
+
+
+def phases(t: np.ndarray, phase: np.ndarray, clearance: np.ndarray, path: Path) -> Path:
+    """The mission phase over time above the gear's height over the deck."""
+    from hilmsg.mission import Phase
+
+    fig, (ax0, ax1) = plt.subplots(
+        2, 1, figsize=(9, 5), sharex=True, gridspec_kw={"height_ratios": [1, 3]}
+    )
+    _phase_bar(ax0, t, phase, 0.0)
+    ax0.set_yticks([])
+    ax0.set_title("Mission phase")
+    handles = [
+        Rectangle((0, 0), 1, 1, color=PHASE_COLOURS[p.name])
+        for p in Phase
+        if np.any(phase == float(p))
+    ]
+    names = [p.name for p in Phase if np.any(phase == float(p))]
+    ax0.legend(handles, names, ncol=5, fontsize=7, loc="upper left", bbox_to_anchor=(0, -0.1))
+    ax1.plot(t, clearance, color=_COLOURS["actual"])
+    ax1.axhline(0.0, color="k", lw=0.8)
+    ax1.set_ylabel("gear clearance above the deck [m]")
+    ax1.set_xlabel("t [s]")
+    ax1.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def _phase_bar(ax: Any, t: np.ndarray, phase: np.ndarray, y: float, h: float = 0.8) -> None:
+    from hilmsg.mission import Phase
+
+    if t.size == 0:
+        return
+    change = np.flatnonzero(np.diff(phase)) + 1
+    starts = np.concatenate(([0], change))
+    ends = np.concatenate((change, [t.size - 1]))
+    for s, e in zip(starts, ends, strict=True):
+        name = Phase(int(phase[s])).name
+        ax.broken_barh([(t[s], t[e] - t[s])], (y, h), color=PHASE_COLOURS.get(name, "#999999"))
+
+
+def flight_figures(t: np.ndarray, cols: dict[str, np.ndarray], folder: Path) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    return [
+        estimation(t, cols, folder / "estimation.png"),
+        phases(t, cols["phase"], cols["clearance_m"], folder / "phases.png"),
+    ]
+
+
+# --- Monte Carlo ---------------------------------------------------------------------------------
+
+
+def montecarlo_figures(
+    name: str, runs: list[dict[str, Any]], summary: dict[str, Any], folder: Path
+) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    return [
+        mc_scatter(name, runs, summary, folder / "touchdown_scatter.png"),
+        mc_histograms(name, runs, folder / "touchdown_histograms.png"),
+        mc_timelines(name, runs, folder / "phase_timelines.png"),
+    ]
+
+
+def mc_scatter(name: str, runs: list[dict[str, Any]], summary: dict[str, Any], path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    td = [(r["touchdown"], r["success"]) for r in runs if r["touchdown"]]
+    ok = np.array([[t["dx_m"], t["dy_m"]] for t, s in td if s]).reshape(-1, 2)
+    bad = np.array([[t["dx_m"], t["dy_m"]] for t, s in td if not s]).reshape(-1, 2)
+    ax.scatter(100 * ok[:, 0], 100 * ok[:, 1], s=14, color=_COLOURS["actual"], label="success")
+    if bad.size:
+        ax.scatter(
+            100 * bad[:, 0],
+            100 * bad[:, 1],
+            s=24,
+            marker="x",
+            color=_COLOURS["ref"],
+            label="failed",
+        )
+    r_s = 100 * summary["success_definition"]["max_horizontal_error_m"]
+    p95 = summary.get("touchdown_error_p95_m")
+    th = np.linspace(0, 2 * np.pi, 200)
+    ax.plot(r_s * np.cos(th), r_s * np.sin(th), "k--", lw=0.8, label=f"success radius {r_s:.0f} cm")
+    if p95:
+        ax.plot(
+            100 * p95 * np.cos(th),
+            100 * p95 * np.sin(th),
+            color=_COLOURS["deck"],
+            lw=1.2,
+            label=f"p95 {100 * p95:.1f} cm",
+        )
+    lim = max(5.0, 1.3 * 100 * max(p95 or 0.0, float(np.abs(ok).max()) if ok.size else 0.0))
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_aspect("equal")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.axvline(0, color="k", lw=0.5)
+    ax.set_xlabel("x − x_deck [cm] (W)")
+    ax.set_ylabel("y − y_deck [cm] (W)")
+    ax.set_title(f"Touchdown points — '{name}', {len(runs)} runs")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def mc_histograms(name: str, runs: list[dict[str, Any]], path: Path) -> Path:
+    td = [r["touchdown"] for r in runs if r["touchdown"]]
+    data = [
+        (np.array([100 * t["horizontal_error_m"] for t in td]), "touchdown error [cm]"),
+        (np.array([t["vertical_speed_mps"] for t in td]), "relative vertical speed [m/s]"),
+        (np.array([t["horizontal_speed_mps"] for t in td]), "relative horizontal speed [m/s]"),
+        (np.array([r["time_to_land_s"] for r in runs if r["time_to_land_s"]]), "time to land [s]"),
+    ]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    for ax, (a, label) in zip(axes.ravel(), data, strict=True):
+        if a.size:
+            ax.hist(a, bins=min(40, max(5, a.size // 4)), color=_COLOURS["actual"], alpha=0.8)
+            p95 = float(np.percentile(a, 95))
+            ax.axvline(p95, color=_COLOURS["ref"], ls="--", label=f"p95 {p95:.3g}")
+            ax.axvline(float(np.median(a)), color="k", ls=":", label=f"median {np.median(a):.3g}")
+            ax.legend(fontsize=8)
+        ax.set_xlabel(label)
+        ax.set_ylabel("runs")
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"Touchdown statistics — '{name}'")
+    return _save(fig, path)
+
+
+def mc_timelines(name: str, runs: list[dict[str, Any]], path: Path, max_runs: int = 40) -> Path:
+    from hilmsg.mission import Phase
+
+    shown = runs[:max_runs]
+    fig, ax = plt.subplots(figsize=(10, 0.9 + 0.18 * len(shown)))
+    for i, r in enumerate(shown):
+        ph = r["phases"]
+        end = r["sim_time_s"]
+        for j, (t0, pname) in enumerate(ph):
+            t1 = ph[j + 1][0] if j + 1 < len(ph) else end
+            ax.broken_barh([(t0, t1 - t0)], (i, 0.8), color=PHASE_COLOURS.get(pname, "#999999"))
+        if r["touchdown"]:
+            ax.plot(r["touchdown"]["t_s"], i + 0.4, "k|", ms=6)
+    ax.set_yticks(np.arange(len(shown)) + 0.4)
+    ax.set_yticklabels([str(r["seed"]) for r in shown], fontsize=6)
+    ax.set_ylabel("seed")
+    ax.set_xlabel("t [s]  (| touchdown)")
+    used = {p for r in shown for _, p in r["phases"]}
+    handles = [
+        Rectangle((0, 0), 1, 1, color=PHASE_COLOURS[p.name]) for p in Phase if p.name in used
+    ]
+    ax.legend(
+        handles,
+        [p.name for p in Phase if p.name in used],
+        ncol=6,
+        fontsize=7,
+        loc="lower center",
+        bbox_to_anchor=(0.5, 1.0),
+    )
+    ax.set_title(f"Phase timelines — '{name}' (first {len(shown)} runs)", pad=28)
+    ax.invert_yaxis()
+    return _save(fig, path)

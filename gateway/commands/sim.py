@@ -1,8 +1,16 @@
-"""``hilgw sim --scenario NAME``: fly a scenario on simulated time and write a run folder.
+"""``hilgw sim --scenario NAME|FILE.toml``: fly a scenario on simulated time, write a run folder.
+
+By default the whole loop flies on sensors and estimates: simulated IMU,
+GPS, baro, heading and camera messages → error-state EKF and deck estimator
+→ the approach state machine (SEARCH … TOUCHDOWN, FOLLOW) → backstepping →
+vehicle model (``controller.flight_sim``); ``--seed`` picks the realisation.
+``--ideal`` flies the flight core alone with ideal state knowledge, one
+quintic onto the deck (the paper's runs, ``controller.closed_loop``).
 
 The run folder holds ``trajectory.csv`` (one row per 4 ms control cycle, SI
-units in the column names), ``summary.json`` and PNG figures. ``--json``
-prints one JSON object on stdout and nothing else.
+units in the column names), ``summary.json``, ``events.txt`` (every phase
+transition with its reason) and PNG figures. ``--json`` prints one JSON
+object on stdout and nothing else.
 """
 
 from __future__ import annotations
@@ -19,8 +27,10 @@ import numpy as np
 
 from controller.closed_loop import COLUMNS, SimOptions, Trace, simulate, warm_up
 from controller.params import PAPER_VEHICLE, WingParams
-from controller.scenario import BUILTIN, FlightScenario
+from controller.scenario import FlightScenario
+from controller.scenario_spec import builtin_names, flight_scenario, load_scenario, with_overrides
 from controller.wind import WindModel
+from hilmsg.errors import ConfigError
 
 # Thresholds of issue 2 (what the paper's run must achieve), shown in the summary.
 CHECKS = {
@@ -41,9 +51,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--scenario",
         default="paper",
-        choices=sorted(BUILTIN),
-        help="scenario to fly (default: paper)",
+        help=f"built-in ({', '.join(builtin_names())}) or a .toml file (default: paper)",
     )
+    p.add_argument(
+        "--ideal",
+        action="store_true",
+        help="ideal state knowledge, one quintic onto the deck (the flight core alone)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="realisation of the scenario (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/sim-...)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
@@ -72,9 +87,26 @@ def _vec3(text: str) -> tuple[float, float, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario: FlightScenario = BUILTIN[args.scenario]
-    if args.wind is not None:
-        scenario = dataclasses.replace(scenario, wind=WindModel(steady_mps=args.wind))
+    try:
+        spec = load_scenario(args.scenario)
+        if args.no_wing:
+            spec = with_overrides(spec, {"wing": False})
+        if args.ideal_rotors:
+            spec = with_overrides(spec, {"motor_dynamics": False})
+        if args.wind is not None:
+            spec = with_overrides(spec, {"wind.steady_mps": list(args.wind)})
+    except ConfigError as exc:
+        print(f"hilgw sim: {exc}", file=sys.stderr)
+        return 2
+    if args.ideal:
+        scenario = flight_scenario(spec, args.seed)
+        if args.wind is not None:
+            scenario = dataclasses.replace(scenario, wind=WindModel(steady_mps=args.wind))
+        return run_ideal(args, scenario)
+    return run_full(args, spec)
+
+
+def run_ideal(args: argparse.Namespace, scenario: FlightScenario) -> int:
     vehicle = PAPER_VEHICLE
     if args.no_wing:
         vehicle = dataclasses.replace(vehicle, wing=WingParams(enabled=False))
@@ -84,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
         f"sim-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     log = sys.stderr if args.json else sys.stdout
-    print(f"flying '{scenario.name}': {scenario.description}", file=log)
+    print(f"flying '{scenario.name}' (ideal knowledge): {scenario.description}", file=log)
     t0 = time.perf_counter()
     warm_up()
     jit_s = time.perf_counter() - t0
@@ -92,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     trace = simulate(scenario, vehicle, options)
     wall = time.perf_counter() - t0
 
-    metrics: dict[str, Any] = {"scenario": scenario.name, **trace.metrics()}
+    metrics: dict[str, Any] = {"scenario": scenario.name, "mode": "ideal", **trace.metrics()}
     metrics["wall_time_s"] = wall
     metrics["jit_load_s"] = jit_s
     metrics["realtime_factor"] = metrics["sim_time_s"] / wall if wall > 0 else float("inf")
@@ -129,6 +161,97 @@ def run(args: argparse.Namespace) -> int:
     else:
         print_summary(metrics, scenario, ok)
     return 0 if ok else 1
+
+
+def run_full(args: argparse.Namespace, spec: Any) -> int:
+    from controller.flight_sim import ALL_COLUMNS, EXTRA_COLUMNS, fly
+
+    out_dir: Path = args.out or Path("runs") / (
+        f"sim-{spec.name}-s{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
+    log = sys.stderr if args.json else sys.stdout
+    print(
+        f"flying '{spec.name}' (seed {args.seed}, sensors and estimates): {spec.description}",
+        file=log,
+    )
+    t0 = time.perf_counter()
+    warm_up()
+    jit_s = time.perf_counter() - t0
+    result = fly(spec, args.seed, record=True)
+    summary: dict[str, Any] = {"mode": "full", **result.as_dict()}
+    summary["jit_load_s"] = jit_s
+    summary["realtime_factor"] = (
+        result.sim_time_s / result.wall_time_s if result.wall_time_s > 0 else None
+    )
+    summary["run_dir"] = str(out_dir)
+    trace = result.trace
+    out_dir.mkdir(parents=True, exist_ok=True)
+    figures: list[str] = []
+    if trace is not None and result.extra is not None:
+        summary["tracking"] = trace.metrics()
+        data = np.hstack([trace.data, result.extra])
+        np.savetxt(
+            out_dir / "trajectory.csv",
+            data,
+            delimiter=",",
+            header=",".join(ALL_COLUMNS),
+            comments="",
+            fmt="%.9g",
+        )
+        if not args.no_plots:
+            from gateway.plots import all_figures, flight_figures
+
+            print("writing figures...", file=log)
+            cols = {name: result.extra[:, i] for i, name in enumerate(EXTRA_COLUMNS)}
+            cols.update({name: trace.data[:, i] for i, name in enumerate(COLUMNS)})
+            figures = [str(p) for p in all_figures(trace, out_dir)]
+            figures += [str(p) for p in flight_figures(trace.col("t_s"), cols, out_dir)]
+    summary["figures"] = figures
+    with (out_dir / "events.txt").open("w") as f:
+        for t, frm, to, why in result.events:
+            f.write(f"{t:9.3f}  {frm:>15} → {to:<15}  {why}\n")
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    if args.json:
+        json.dump(summary, sys.stdout, indent=2, default=str)
+        sys.stdout.write("\n")
+    else:
+        print_full_summary(result, out_dir)
+    return 0 if result.success else 1
+
+
+def print_full_summary(r: Any, out_dir: Path) -> None:
+    print()
+    for t, frm, to, why in r.events:
+        if frm != to:
+            print(f"  {t:8.2f} s  {frm:>15} → {to:<15} {why}")
+    print()
+    td = r.touchdown
+    print(f"  outcome               {'SUCCESS' if r.success else 'FAIL'}: {r.outcome}")
+    if td is not None:
+        print(f"  touchdown at          {td.t_s:.2f} s in {td.phase}")
+        print(f"  touchdown error       {100 * td.horizontal_error_m:.2f} cm")
+        print(
+            f"  contact speed         vertical {td.vertical_speed_mps:.3f} m/s, "
+            f"horizontal {td.horizontal_speed_mps:.3f} m/s, tilt {td.relative_tilt_deg:.2f}°"
+        )
+    print(f"  missed approaches     {r.missed_approaches}   marker losses {r.marker_losses}")
+    e = r.estimator
+    if "position_m_rmse" in e:
+        print(
+            f"  vehicle filter RMSE   {e['position_m_rmse']:.3f} m, "
+            f"{e['velocity_mps_rmse']:.3f} m/s, {e['attitude_deg_rmse']:.2f}°"
+        )
+    if "deck_relative_horizontal_m_rmse" in e:
+        print(
+            f"  deck relative RMSE    {100 * e['deck_relative_horizontal_m_rmse']:.2f} cm "
+            f"horizontal, {100 * e['deck_relative_vertical_m_rmse']:.2f} cm vertical"
+        )
+    print(
+        f"  simulated             {r.sim_time_s:.1f} s in {r.wall_time_s:.2f} s wall "
+        f"({r.sim_time_s / max(r.wall_time_s, 1e-9):.0f}× real time)"
+    )
+    print(f"  run folder            {out_dir}")
+    print()
 
 
 def passes(metrics: dict[str, Any], moving: bool) -> bool:

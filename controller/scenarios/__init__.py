@@ -1,0 +1,1 @@
+"""Built-in scenario files (TOML), loaded by :mod:`controller.scenario_spec`."""
