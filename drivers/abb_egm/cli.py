@@ -233,7 +233,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _summary(driver: EgmDriver) -> None:
     """One line at exit: what the link did (also read by ``hilgw bench egm``)."""
-    driver._refresh_health(time.monotonic_ns())
     s = driver.stats()
     if s is None:
         return

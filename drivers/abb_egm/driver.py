@@ -226,8 +226,7 @@ class EgmDriver:
         self._feedback_delivered = 0
         self._dispatcher: threading.Thread | None = None
         self._stop = threading.Event()
-        self._stats: LinkStats | None = None
-        self._health: DeviceHealth | None = None
+        self._verdict: tuple[int, HealthState, str] | None = None  # of the last tick
         self._health_seq = 0
         self._next_health_ns = 0
         self._prev_counts = (0, 0, 0, 0)  # bad, refused, late replies, lost: for "recent" checks
@@ -397,19 +396,6 @@ class EgmDriver:
     def phase(self) -> Phase:
         return self.streamer.phase
 
-    def stats(self) -> LinkStats | None:
-        """The newest link snapshot (refreshed every ``health_period_s`` on the endpoint thread)."""
-        return self._stats
-
-    def health(self) -> DeviceHealth:
-        h = self._health
-        if h is None:
-            return DeviceHealth(
-                self.clock(), 0, "robot", HealthState.OFFLINE, "no datagram yet",
-                0.0, 0.0, 0.0, 0, 0, 0,
-            )  # fmt: skip
-        return h
-
     # --- endpoint handler (endpoint thread) ----------------------------------------------------
     def reply_quick(self, arrival: Arrival, rx_ns: int) -> bytes | None:
         if arrival.kind == "session" or arrival.motion_start:
@@ -481,11 +467,11 @@ class EgmDriver:
             self._held.clear()
         self._publish_feedback(dg, cmd, rx_ns, tx_ns)
         if rx_ns >= self._next_health_ns:
-            self._refresh_health(rx_ns)
+            self._tick(rx_ns)
 
     def idle(self, now_ns: int) -> None:
         if now_ns >= self._next_health_ns:
-            self._refresh_health(now_ns)
+            self._tick(now_ns)
 
     # --- internals -----------------------------------------------------------------------------
     def _measured(self, dg: RobotDatagram) -> tuple[float, ...]:
@@ -593,11 +579,38 @@ class EgmDriver:
             except Exception:
                 log.exception("EGM on_feedback callback raised; feedback continues")
 
-    def _refresh_health(self, now_ns: int) -> None:
+    def _tick(self, now_ns: int) -> None:
+        """Every ``health_period_s`` on the endpoint thread, after a reply: counts only.
+
+        The health verdict needs the counters' change since the last tick; the
+        statistics that sort (rates, percentiles) are computed by whoever reads
+        them (:meth:`stats`, :meth:`health`), off this thread.
+        """
         self._next_health_ns = now_ns + int(self.config.health_period_s * 1e9)
         if self.config.gc_freeze:
-            gc.collect(1)
+            gc.collect(0)
         link = self.link
+        st = self.streamer
+        counts = (
+            link.bad + link.foreign,
+            st.refused + st.guard_trips,
+            self.endpoint.late_replies,
+            link.total("lost"),
+        )
+        deltas = [a - b for a, b in zip(counts, self._prev_counts, strict=True)]
+        d_bad, d_refused, d_late, d_lost = deltas
+        self._prev_counts = counts
+        self._verdict = (now_ns, *self._judge(now_ns, d_bad, d_refused, d_late, d_lost))
+
+    def stats(self) -> LinkStats | None:
+        """A snapshot of the link, computed now (None before the first robot datagram).
+
+        Safe from any thread: it reads counters and takes sorted copies of the
+        sample windows (single C calls under the interpreter lock).
+        """
+        link = self.link
+        if link.last_rx_ns is None:
+            return None
         ep = self.endpoint
         st = self.streamer
         period = link.period
@@ -609,8 +622,8 @@ class EgmDriver:
             i = min(len(values) - 1, max(0, math.ceil(q * len(values)) - 1))
             return values[i] / 1e3
 
-        stats = LinkStats(
-            stamp_ns=now_ns,
+        return LinkStats(
+            stamp_ns=self.clock(),
             session=link.session,
             motion=link.motion,
             rx_valid=link.rx_valid,
@@ -642,34 +655,39 @@ class EgmDriver:
             else 0,
             target_decode_errors=self.target_decode_errors,
         )
-        self._stats = stats
-        counts = (
-            link.bad + link.foreign,
-            st.refused + st.guard_trips,
-            ep.late_replies,
-            stats.lost,
-        )
-        deltas = [a - b for a, b in zip(counts, self._prev_counts, strict=True)]
-        d_bad, d_refused, d_late, d_lost = deltas
-        self._prev_counts = counts
-        state, detail = self._judge(now_ns, stats, d_bad, d_refused, d_late, d_lost)
+
+    def health(self) -> DeviceHealth:
+        """The device's health: the verdict of the last tick, with the link's figures now."""
+        now = self.clock()
+        verdict = self._verdict
+        if verdict is None:
+            state, detail = HealthState.OFFLINE, "no datagram from the robot controller yet"
+        else:
+            _t, state, detail = verdict
+            silent = self.link.last_rx_ns is None or not self.connected
+            if silent and state is not HealthState.OFFLINE:  # the endpoint may not tick yet
+                state, detail = HealthState.OFFLINE, "robot silent"
+        s = self.stats()
         self._health_seq += 1
-        self._health = DeviceHealth(
-            stamp_ns=now_ns,
+        if s is None:
+            return DeviceHealth(now, self._health_seq, "robot", state, detail,
+                                0.0, 0.0, 0.0, 0, 0, 0)  # fmt: skip
+        return DeviceHealth(
+            stamp_ns=now,
             seq=self._health_seq,
             device="robot",
             state=state,
             detail=detail,
-            rx_rate_hz=stats.rate_hz if self.connected else 0.0,
-            period_jitter_us_p99=0.0 if math.isnan(stats.jitter_us_p99) else stats.jitter_us_p99,
-            loss_ratio=stats.loss_ratio,
-            rx_bad=stats.rx_bad + stats.rx_foreign,
-            tx_count=stats.tx_count,
-            rx_count=stats.rx_valid,
+            rx_rate_hz=s.rate_hz if self.connected else 0.0,
+            period_jitter_us_p99=0.0 if math.isnan(s.jitter_us_p99) else s.jitter_us_p99,
+            loss_ratio=s.loss_ratio,
+            rx_bad=s.rx_bad + s.rx_foreign,
+            tx_count=s.tx_count,
+            rx_count=s.rx_valid,
         )
 
     def _judge(
-        self, now_ns: int, s: LinkStats, d_bad: int, d_refused: int, d_late: int, d_lost: int
+        self, now_ns: int, d_bad: int, d_refused: int, d_late: int, d_lost: int
     ) -> tuple[HealthState, str]:
         link = self.link
         if link.last_rx_ns is None:
@@ -682,7 +700,7 @@ class EgmDriver:
         if link.motor is MotorState.OFF:
             return HealthState.FAULT, "motors off"
         if d_refused:
-            return HealthState.FAULT, f"{d_refused} target(s) refused: {s.last_refusal}"
+            return HealthState.FAULT, f"{d_refused} target(s) refused: {self.streamer.last_refusal}"
         problems = []
         if d_lost:
             problems.append(f"{d_lost} datagram(s) lost")
@@ -697,4 +715,4 @@ class EgmDriver:
             problems.append(f"holding: {cmd.reason if cmd else 'no command yet'}")
         if problems:
             return HealthState.DEGRADED, "; ".join(problems)
-        return HealthState.OK, f"session {s.session}, {self.streamer.phase.name.lower()}"
+        return HealthState.OK, f"session {link.session}, {self.streamer.phase.name.lower()}"

@@ -121,13 +121,9 @@ class Rig:
     feedback: list[RobotFeedback]
 
     def stats(self) -> Any:
-        """A snapshot taken after this call (the endpoint thread takes one every 0.1 s here)."""
-        now = time.monotonic_ns()
-        return wait_for(
-            lambda: (s := self.driver.stats()) is not None and s.stamp_ns >= now and s,
-            2.0,
-            "a fresh link snapshot",
-        )
+        s = self.driver.stats()
+        assert s is not None
+        return s
 
     def wait_streaming(self, timeout_s: float = 3.0) -> None:
         wait_for(
