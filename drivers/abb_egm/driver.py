@@ -667,23 +667,22 @@ class EgmDriver:
             silent = self.link.last_rx_ns is None or not self.connected
             if silent and state is not HealthState.OFFLINE:  # the endpoint may not tick yet
                 state, detail = HealthState.OFFLINE, "robot silent"
-        s = self.stats()
+        link = self.link
+        period = link.period
+        jitter = period.jitter_us_p99
         self._health_seq += 1
-        if s is None:
-            return DeviceHealth(now, self._health_seq, "robot", state, detail,
-                                0.0, 0.0, 0.0, 0, 0, 0)  # fmt: skip
         return DeviceHealth(
             stamp_ns=now,
             seq=self._health_seq,
             device="robot",
             state=state,
             detail=detail,
-            rx_rate_hz=s.rate_hz if self.connected else 0.0,
-            period_jitter_us_p99=0.0 if math.isnan(s.jitter_us_p99) else s.jitter_us_p99,
-            loss_ratio=s.loss_ratio,
-            rx_bad=s.rx_bad + s.rx_foreign,
-            tx_count=s.tx_count,
-            rx_count=s.rx_valid,
+            rx_rate_hz=period.rate_hz if self.connected else 0.0,
+            period_jitter_us_p99=0.0 if math.isnan(jitter) else jitter,
+            loss_ratio=link.loss_ratio,
+            rx_bad=link.bad + link.foreign,
+            tx_count=self.endpoint.tx_count,
+            rx_count=link.rx_valid,
         )
 
     def _judge(

@@ -136,7 +136,7 @@ class EgmEndpoint:
         self._stop = threading.Event()
         self._log = _RateLimitedLog()
         # Reply timing (rx → after sendto), ns, newest last. Read by others as a copy.
-        self.reply_ns: deque[int] = deque(maxlen=4096)
+        self.reply_ns: deque[int] = deque(maxlen=1024)
         self.tx_count = 0
         self.tx_errors = 0
         self.late_replies = 0  # replies later than reply_deadline_s

@@ -32,6 +32,9 @@ UINT32 = 2**32
 # A seqno 0 behind a counter past this is a restart: a network duplicate or reordering
 # of datagram 0 does not arrive 16 cycles (64 ms) late.
 RESTART_MIN_SEQNO = 16
+# Arrival periods kept for rate and jitter: ~2 s at 250 Hz. Health reads them twice a
+# second; a short window keeps that cheap (the reader holds the interpreter lock meanwhile).
+PERIOD_WINDOW = 512
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,7 +62,7 @@ class LinkState:
         self.session = 0
         self.session_start_ns = 0
         self.motion = 0
-        self.period = PeriodStats()
+        self.period = PeriodStats(window=PERIOD_WINDOW)
         self._seq = SequenceTracker(reset_window=reorder_window)
         self._closed = Counter[str]()
         self._out_seqno = 0
