@@ -200,14 +200,17 @@ class FlightComputer:
         mission = self.mission
         assert mission is not None
         rep_p, rep_v = self._report_now(t_s)
+        rep_sz = self._report.sigma_z_m if self._report is not None else 0.0
         inp = MissionInputs(
             t_s,
             nav.p_W,
             nav.v_W,
             eskf.horizontal_sigma_m(),
+            nav.sigma_p[2],
             deck,
             rep_p,
             rep_v,
+            rep_sz,
             contact,
             self._abort,
         )

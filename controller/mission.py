@@ -56,6 +56,9 @@ class MissionParams:
     gear_height_m: float = 0.3  # centre of mass above the pad at contact
     # SEARCH: navigate on GPS toward the reported deck.
     search_height_m: float = 3.0  # clearance above the reported deck
+    # Plus this many 1σ of the vehicle's and the report's height errors: before the camera
+    # sees the deck, the clearance is only as good as the absolute heights.
+    search_clearance_sigmas: float = 2.0
     search_speed_mps: float = 3.0  # peak transit speed relative to the deck
     search_accel_mps2: float = 1.0  # peak acceleration of a search leg (re-plans included)
     search_replan_s: float = 1.0  # re-plan toward the (moving) report
@@ -94,6 +97,7 @@ class MissionParams:
     quiet_heave_rate_max_mps: float = 0.6
     quiet_tilt_max_deg: float = 5.0
     quiet_wait_max_s: float = 10.0  # no quiet window within this → MISSED_APPROACH
+    quiet_settle_s: float = 1.0  # decide only after the marker has been seen this long
     touchdown_speed_mps: float = 0.2  # relative descent speed at contact
     blind_height_m: float = 0.4  # below this clearance: continue on the prediction
     approach_lost_timeout_s: float = 2.5  # marker lost longer (above the blind height) → missed
@@ -283,9 +287,11 @@ class MissionInputs(NamedTuple):
     p_W: Vec3  # vehicle estimate
     v_W: Vec3
     nav_sigma_h_m: float
+    nav_sigma_v_m: float  # 1σ of the vehicle's height estimate (baro bias, GPS)
     deck: DeckEstimate
     report_p_W: Vec3 | None  # the deck report, predicted to t_s
     report_v_W: Vec3 | None
+    report_sigma_z_m: float  # 1σ of the report's height
     contact: bool  # touchdown sensor (landing gear switch / the cell's contact)
     abort_request: str | None
 
@@ -325,6 +331,7 @@ class Mission:
         self.missed_approaches = 0
         self.marker_losses = 0
         self._marker_lost = False
+        self._seen_since = t_s
         self._last_replan = -math.inf
         self._arrived_s: float | None = None
         self._pattern_s: float | None = None
@@ -435,6 +442,7 @@ class Mission:
                 self.note(t, f"marker lost (no accepted fix for {pr.marker_loss_s:.1f} s)")
             elif not lost and self._marker_lost:
                 self.note(t, "marker seen again")
+                self._seen_since = t
             self._marker_lost = lost
         else:
             self._marker_lost = False
@@ -490,6 +498,7 @@ class Mission:
         self._last_replan = t
         p_now = inp.p_W
         height = pr.search_height_m + pr.gear_height_m
+        height += pr.search_clearance_sigmas * math.hypot(inp.nav_sigma_v_m, inp.report_sigma_z_m)
         dist_h = math.hypot(tgt_p[0] - p_now[0], tgt_p[1] - p_now[1])
         if self._arrived_s is None and dist_h < pr.search_arrival_radius_m:
             self._arrived_s = t
@@ -655,8 +664,8 @@ class Mission:
             self.stage = ApproachStage.DECISION
             self._t_stage = t
         if self.stage is ApproachStage.DECISION:
-            if deck.age_s > pr.marker_loss_s:
-                return  # decide on a fresh estimate only
+            if deck.age_s > pr.marker_loss_s or t - self._seen_since < pr.quiet_settle_s:
+                return  # decide on a fresh, settled estimate only
             horizon = np.linspace(0.0, pr.quiet_window_s, 16)
             rate, tilt = self._quiet(horizon)
             if rate <= pr.quiet_heave_rate_max_mps and tilt <= math.radians(pr.quiet_tilt_max_deg):

@@ -77,9 +77,11 @@ class World:
                 self.B,
                 (0.0, 0.0, 0.0),
                 1.0,
+                0.3,
                 d,
                 self.D,
                 (0.0, 0.0, 0.0),
+                0.1,
                 self.contact,
                 self.abort,
             )
@@ -257,6 +259,7 @@ def test_every_parameter_carries_its_unit_in_its_name():
         "acquire_detections",
         "max_missed_approaches",
         "approach_error_factor",
+        "search_clearance_sigmas",
     }
     for f in fields(MissionParams):
         assert f.name in unitless or f.name.endswith(units), f.name
