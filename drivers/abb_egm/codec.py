@@ -167,6 +167,15 @@ def _varint(n: int) -> bytes:
     return bytes(out)
 
 
+def _rapid_data(msg: Any, field: str) -> tuple[bool | None, tuple[float, ...]]:
+    """``digVal`` and ``dnum`` of an ``EgmRAPIDdata`` field, if present."""
+    if not msg.HasField(field):
+        return None, ()
+    rd = getattr(msg, field)
+    dig = rd.digVal if rd.HasField("digVal") else None
+    return dig, _values(rd.dnum, f"{field}.dnum", 1e300, MAX_DNUM)
+
+
 def _missing_required(msg: Any) -> None:
     if not msg.IsInitialized():
         missing = ", ".join(msg.FindInitializationErrors())
@@ -284,12 +293,7 @@ class EgmCodec:
             ci = msg.CollisionInfo
             coll_trig = ci.collsionTriggered if ci.HasField("collsionTriggered") else None
             coll_quota = _values(ci.collDetQuota, "CollisionInfo.collDetQuota", 1e6)
-        dig: bool | None = None
-        dnum: tuple[float, ...] = ()
-        if msg.HasField("RAPIDfromRobot"):
-            rd = msg.RAPIDfromRobot
-            dig = rd.digVal if rd.HasField("digVal") else None
-            dnum = _values(rd.dnum, "RAPIDfromRobot.dnum", 1e300, MAX_DNUM)
+        dig, dnum = _rapid_data(msg, "RAPIDfromRobot")
         return fast._replace(
             feedback=fb,
             planned=pl,
@@ -587,21 +591,25 @@ class EgmCodec:
         out: bytes = m.SerializeToString()
         return out
 
-    def decode_sensor(self, data: bytes) -> SensorDatagram:
-        """Parse and validate one ``EgmSensor`` (what a robot controller receives)."""
+    def _parse(self, m: Any, data: bytes, what: str) -> None:
+        """Size, parse, required fields and a header seqno: the checks every message shares."""
         n = len(data)
         if n == 0:
             raise DecodeError("empty datagram")
         if n > self.max_datagram_bytes:
             raise DecodeError(f"datagram of {n} bytes exceeds {self.max_datagram_bytes}")
-        m = self._sensor
         try:
             m.ParseFromString(data)
         except ProtobufDecodeError as exc:
-            raise DecodeError(f"not an EgmSensor ({n} bytes): {exc}") from exc
+            raise DecodeError(f"not an {what} ({n} bytes): {exc}") from exc
         _missing_required(m)
         if not m.HasField("header") or not m.header.HasField("seqno"):
-            raise DecodeError("EgmSensor without header.seqno")
+            raise DecodeError(f"{what} without header.seqno")
+
+    def decode_sensor(self, data: bytes) -> SensorDatagram:
+        """Parse and validate one ``EgmSensor`` (what a robot controller receives)."""
+        m = self._sensor
+        self._parse(m, data, "EgmSensor")
         planned = self._axes(m.planned, "planned") if m.HasField("planned") else None
         sj = se = sc = None
         if m.HasField("speedRef"):
@@ -614,12 +622,7 @@ class EgmCodec:
             if sr.HasField("cartesians"):
                 c = _values(sr.cartesians.value, "speedRef.cartesians", MAX_SPEED_MM_S)
                 sc = tuple(v * 1e-3 for v in c[:3]) + tuple(v * _DEG for v in c[3:])
-        dig: bool | None = None
-        dnum: tuple[float, ...] = ()
-        if m.HasField("RAPIDtoRobot"):
-            rd = m.RAPIDtoRobot
-            dig = rd.digVal if rd.HasField("digVal") else None
-            dnum = _values(rd.dnum, "RAPIDtoRobot.dnum", 1e300, MAX_DNUM)
+        dig, dnum = _rapid_data(m, "RAPIDtoRobot")
         return SensorDatagram(
             seqno=m.header.seqno,
             tm_ms=m.header.tm,
@@ -630,18 +633,14 @@ class EgmCodec:
             speed_cartesian=sc,
             rapid_dig=dig,
             rapid_dnum=dnum,
-            size_bytes=n,
+            size_bytes=len(data),
         )
 
     def decode_path_corr(self, data: bytes) -> PathCorrDatagram:
         m = self._path
-        try:
-            m.ParseFromString(data)
-        except ProtobufDecodeError as exc:
-            raise DecodeError(f"not an EgmSensorPathCorr: {exc}") from exc
-        _missing_required(m)
-        if not m.HasField("pathCorr") or not m.header.HasField("seqno"):
-            raise DecodeError("EgmSensorPathCorr without header.seqno or pathCorr")
+        self._parse(m, data, "EgmSensorPathCorr")
+        if not m.HasField("pathCorr"):
+            raise DecodeError("EgmSensorPathCorr without pathCorr")
         p = _values((m.pathCorr.pos.x, m.pathCorr.pos.y, m.pathCorr.pos.z), "pos", MAX_LINEAR_MM)
         return PathCorrDatagram(
             m.header.seqno, m.header.tm, (p[0] * 1e-3, p[1] * 1e-3, p[2] * 1e-3), m.pathCorr.age

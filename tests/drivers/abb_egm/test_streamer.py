@@ -201,17 +201,12 @@ event = st.one_of(
 )
 
 
-@settings(max_examples=120, deadline=None)
-@given(st.lists(event, min_size=5, max_size=120))
-def test_property_no_command_ever_leaves_the_limits_or_outruns_the_speed(events):
-    """Whatever the loop sends: every command inside the range; no non-hold step too fast."""
-    s = streamer()
-    lo, hi = LIM.hard_lower, LIM.hard_upper
+def replay(events):
+    """The cycles a list of events makes: ``(t_ns, measured, newest target, enabled)``."""
     t, seq, enabled = 0, 0, True
     x = list(MEASURED)
     measured = MEASURED
     target = None
-    prev = None
     for kind, arg in events:
         if kind == "move":
             x = [v + d for v, d in zip(x, arg, strict=True)]
@@ -231,6 +226,18 @@ def test_property_no_command_ever_leaves_the_limits_or_outruns_the_speed(events)
             enabled = arg
         else:
             measured = tuple(m + d for m, d in zip(MEASURED, arg, strict=True))
+        yield t, measured, target, enabled
+        t += CYCLE
+
+
+@settings(max_examples=120, deadline=None)
+@given(st.lists(event, min_size=5, max_size=120))
+def test_property_no_command_ever_leaves_the_limits_or_outruns_the_speed(events):
+    """Whatever the loop sends: every command inside the range; no non-hold step too fast."""
+    s = streamer()
+    lo, hi = LIM.hard_lower, LIM.hard_upper
+    prev = None
+    for t, measured, target, enabled in replay(events):
         cmd = s.step(t, measured, target, enabled)
         assert all(math.isfinite(v) for v in cmd.x)
         assert all(a <= v <= b for v, a, b in zip(cmd.x, lo, hi, strict=True))
@@ -241,7 +248,6 @@ def test_property_no_command_ever_leaves_the_limits_or_outruns_the_speed(events)
             for i in range(7):
                 assert abs(cmd.x[i] - prev[0][i]) <= LIM.speed[i] * dt * 2.0 + 1e-12
         prev = (cmd.x, t)
-        t += CYCLE
 
 
 # --- pose mode --------------------------------------------------------------------------------
@@ -293,26 +299,7 @@ def test_pose_mode_ramp_in_blends_position_and_orientation():
 def test_property_the_quick_path_decides_exactly_as_step(events):
     """quick() (no measured position) must give what step() would, whenever it answers."""
     a, b = streamer(), streamer()
-    t, seq, enabled = 0, 0, True
-    x = list(MEASURED)
-    target = None
-    for kind, arg in events:
-        if kind == "move":
-            x = [v + d for v, d in zip(x, arg, strict=True)]
-            seq += 1
-            target = sp(x, t, seq)
-        elif kind == "jump":
-            seq += 1
-            target = sp(arg, t, seq)
-        elif kind == "nan":
-            bad = list(x)
-            bad[arg] = math.nan
-            seq += 1
-            target = sp(bad, t, seq)
-        elif kind == "gap":
-            t += arg * CYCLE
-        elif kind == "toggle":
-            enabled = arg
+    for t, _measured, target, enabled in replay(events):
         checked_a = a.check(target) if target is not None else None
         checked_b = b.check(target) if target is not None else None
         fast = a.quick(t, checked_a, enabled)
@@ -321,4 +308,3 @@ def test_property_the_quick_path_decides_exactly_as_step(events):
         full = b.step(t, MEASURED, checked_b, enabled)
         assert fast == full
         assert a.phase is b.phase
-        t += CYCLE
