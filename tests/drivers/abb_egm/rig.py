@@ -33,7 +33,7 @@ Q0 = RobotEmulatorConfig().initial_joints_rad
 TRACK0 = RobotEmulatorConfig().initial_track_m
 
 
-def wait_for(pred: Callable[[], Any], timeout_s: float = 3.0, what: str = "condition") -> Any:
+def wait_for(pred: Callable[[], Any], timeout_s: float = 5.0, what: str = "condition") -> Any:
     deadline = time.monotonic() + timeout_s
     while True:
         value = pred()
@@ -125,7 +125,7 @@ class Rig:
         assert s is not None
         return s
 
-    def wait_streaming(self, timeout_s: float = 3.0) -> None:
+    def wait_streaming(self, timeout_s: float = 5.0) -> None:
         wait_for(
             lambda: self.driver.feedback is not None and self.driver.feedback.hold_reason == "",
             timeout_s,

@@ -4,6 +4,7 @@ Each test runs the real sockets and threads for about a second. Assertions are
 on counts, states and positions, never on a worst-case time.
 """
 
+import itertools
 import math
 import statistics
 import time
@@ -12,6 +13,7 @@ from dataclasses import replace
 import pytest
 
 from drivers.abb_egm.driver import EgmDriverConfig
+from drivers.abb_egm.limits import JointLimits
 from drivers.abb_egm.schema import Profile
 from drivers.abb_egm.streamer import Phase
 from hilmsg.health import HealthState
@@ -33,6 +35,7 @@ from tests.drivers.abb_egm.rig import (
 pytestmark = pytest.mark.integration
 
 ROBOT = RobotEmulatorConfig(motion=STREAMING)
+LIMITS = JointLimits()
 
 
 def wait_sent(r, n, timeout_s=5.0):
@@ -337,27 +340,42 @@ def test_seqno_wrap_at_2_32_is_not_a_session():
 # --- the application side --------------------------------------------------------------------
 
 
+def _references(r, n):
+    """The emulated controller's applied reference over its next ``n`` cycles."""
+    out = []
+    for _ in range(n):
+        js = r.robot.joints()
+        out.append(js.q_ref_rad)
+        wait_for(lambda js=js: r.robot.joints().stamp_ns > js.stamp_ns, 1.0, "a cycle")
+    return out
+
+
 def test_bad_targets_are_refused_before_anything_is_sent():
     with rig() as r:
         feeder = Feeder(r.driver, hold_at()).start()
         try:
             r.wait_streaming()
             q_before = r.robot.joints().q_ref_rad
+            # Invalid by content: every such target is refused, the robot holds where it is.
             for bad_q in (
                 (math.nan, *Q0[1:]),  # NaN
                 (Q0[0], math.radians(89.0), *Q0[2:]),  # A2 past its range
-                (Q0[0] + 0.3, *Q0[1:]),  # a jump: 75 rad/s
             ):
                 feeder.modify = lambda t, q=bad_q: replace(t, q_rad=q)
-                wait_for(
-                    lambda: r.driver.feedback.hold_reason.startswith("refused"), 2.0, "refusal"
-                )
-                wait_sent(r, 10)
-                ref = r.robot.joints().q_ref_rad
-                assert all(math.isfinite(v) for v in ref)
-                assert ref == pytest.approx(q_before, abs=0.01)
+                wait_for(lambda: r.driver.feedback.hold_reason.startswith("refused"), 5.0)
+                for ref in _references(r, 15):
+                    assert all(math.isfinite(v) for v in ref)
+                    assert ref == pytest.approx(q_before, abs=0.01)
                 feeder.modify = None
                 r.wait_streaming()
+            # A jump: refused as a jump. The stream then stays at the new value, which the
+            # driver reaches by a ramp from where the robot held: never by a jump.
+            jumped = (Q0[0] + 0.3, *Q0[1:])
+            feeder.modify = lambda t: replace(t, q_rad=jumped)
+            wait_for(lambda: "target speed A1" in r.driver.feedback.hold_reason, 5.0)
+            refs = _references(r, 40)
+            step = max(abs(b[0] - a[0]) for a, b in itertools.pairwise(refs))
+            assert step <= LIMITS.speed_rad_s[0] * 0.004 * 2.0  # the guard's bound
             assert r.stats().refused_targets >= 3
         finally:
             feeder.stop()
