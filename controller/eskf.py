@@ -488,6 +488,7 @@ class Eskf:
         self._PHt = np.zeros((NE, 3))
         self._K = np.zeros((NE, 3))
         self._past = np.zeros(10)
+        self.correction_p = np.zeros(3)
         n_hist = max(16, math.ceil(p.history_s * p.imu_rate_hz * 1.25))
         self._hist = np.zeros((n_hist, HIST_COLS))
         self._head = np.zeros(2, dtype=np.int64)
@@ -576,6 +577,25 @@ class Eskf:
 
     # -- updates ----------------------------------------------------------------------------
 
+    def _update(self, H: np.ndarray, r: np.ndarray, y: np.ndarray, m: int) -> float:
+        """The gated update; its position correction is added to :attr:`correction_p`."""
+        x = self.x
+        p0, p1, p2 = x[0], x[1], x[2]
+        nis = eskf_update(x, self.P, H, r, y, m, CHI2_999[m], self._PHt, self._K)
+        c = self.correction_p
+        c[0] += x[0] - p0
+        c[1] += x[1] - p1
+        c[2] += x[2] - p2
+        return float(nis)
+
+    def take_correction(self) -> Vec3:
+        """The position corrections applied since the last call (m, W): where the filter
+        changed its mind about the vehicle, as opposed to where the vehicle moved."""
+        c = self.correction_p
+        out = (float(c[0]), float(c[1]), float(c[2]))
+        c[:] = 0.0
+        return out
+
     def _past_state(self, t_s: float) -> bool:
         return bool(hist_lookup(self._hist, self._head, t_s, self._past))
 
@@ -603,9 +623,7 @@ class Eskf:
         r[0] = r[1] = sh * sh
         r[2] = sv * sv
         self._est = None
-        ok_p = self.gps_pos.record(
-            eskf_update(self.x, self.P, H, r, y, 3, CHI2_999[3], self._PHt, self._K)
-        )
+        ok_p = self.gps_pos.record(self._update(H, r, y, 3))
         ok_v = False
         if v_W is not None:
             H[:] = 0.0
@@ -613,9 +631,7 @@ class Eskf:
                 H[k, EV + k] = 1.0
                 y[k] = v_W[k] - past[3 + k]
                 r[k] = pr.gps_velocity_sigma_mps**2
-            ok_v = self.gps_vel.record(
-                eskf_update(self.x, self.P, H, r, y, 3, CHI2_999[3], self._PHt, self._K)
-            )
+            ok_v = self.gps_vel.record(self._update(H, r, y, 3))
         return ok_p, ok_v
 
     def update_baro(self, t_s: float, altitude_m: float) -> bool:
@@ -629,9 +645,7 @@ class Eskf:
         y[0] = altitude_m - (self._past[2] + self.x[XBB])
         r[0] = self.params.baro_sigma_m**2
         self._est = None
-        return self.baro.record(
-            eskf_update(self.x, self.P, H, r, y, 1, CHI2_999[1], self._PHt, self._K)
-        )
+        return self.baro.record(self._update(H, r, y, 1))
 
     def update_heading(self, t_s: float, yaw_rad: float) -> bool:
         if self._too_old(t_s) or not self._past_state(t_s):
@@ -659,9 +673,7 @@ class Eskf:
         y[0] = (e + math.pi) % (2.0 * math.pi) - math.pi
         r[0] = self.params.heading_sigma_rad**2
         self._est = None
-        return self.heading.record(
-            eskf_update(self.x, self.P, H, r, y, 1, CHI2_999[1], self._PHt, self._K)
-        )
+        return self.heading.record(self._update(H, r, y, 1))
 
     def update_camera_fix(self, t_s: float, p_BD_m: Vec3, p_WD: Vec3, sigma_WD_m: float) -> bool:
         """The camera's relative deck fix against a known deck position (a surveyed pad)."""
@@ -693,9 +705,7 @@ class Eskf:
         H[1, ETH + 0], H[1, ETH + 2] = yb[2], -yb[0]
         H[2, ETH + 0], H[2, ETH + 1] = -yb[1], yb[0]
         self._est = None
-        return self.camera.record(
-            eskf_update(self.x, self.P, H, r, y, 3, CHI2_999[3], self._PHt, self._K)
-        )
+        return self.camera.record(self._update(H, r, y, 3))
 
     # -- outputs ----------------------------------------------------------------------------
 

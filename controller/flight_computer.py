@@ -42,7 +42,8 @@ from controller.deck_estimator import DeckEstimate, DeckEstimator, DeckEstimator
 from controller.eskf import Eskf, EskfParams, NavEstimate
 from controller.mission import Mission, MissionInputs, MissionParams
 from controller.params import PAPER_VEHICLE, VehicleParams
-from controller.so3 import euler_from_q, mat_from_q, mat_vec, q_mul
+from controller.sensor_models import R_BC_DOWN
+from controller.so3 import Mat3, euler_from_q, mat_from_q, mat_vec, q_mul
 from controller.vehicle import euler_rates
 from hilmsg.errors import ConfigError
 from hilmsg.mission import DeckReport, MissionEvent, Phase
@@ -76,6 +77,10 @@ class FlightComputerConfig:
     # then aids the vehicle filter's absolute position too.
     camera_aid_max_report_sigma_m: float = 0.2
     require_heading: bool = True
+    # Camera mounting, for fixes that carry image angles and a distance but no position
+    # (MAVLink LANDING_TARGET without position_valid): looking down, image top to the nose.
+    camera_R_BC: Mat3 = R_BC_DOWN
+    camera_p_BC_m: Vec3 = (0.0, 0.0, -0.05)
     init_gps_fixes: int = 3  # averaged to initialise the position (σ/√N)
     # The position error the law sees is limited (a carrot): an estimate that jumps by metres
     # (first GPS fixes, a GPS return after an outage) must not command a violent correction.
@@ -190,7 +195,7 @@ class FlightComputer:
         self.deck.predict(t_nav, eskf.accel_W)
         accepted = 0
         for fix in landing:
-            if fix.position_valid and self._landing_fix(t_nav, fix):
+            if self._landing_fix(t_nav, fix):
                 accepted += 1
         self.fixes_total += len(landing)
         self.fixes_accepted += accepted
@@ -215,6 +220,7 @@ class FlightComputer:
             self._abort,
         )
         self._abort = None
+        mission.guidance.shift(eskf.take_correction())
         phase_before = mission.phase
         ref = mission.step(inp)
         if mission.phase is Phase.SEARCH and phase_before is not Phase.SEARCH and self.deck.valid:
@@ -342,13 +348,16 @@ class FlightComputer:
     def _landing_fix(self, t_nav: float, fix: LandingTargetFix) -> bool:
         """One camera fix: ESKF aid (surveyed pad), deck estimator update or acquisition."""
         t_m = fix.stamp_ns * 1e-9
+        p_BD = self._fix_position(fix)
+        if p_BD is None:
+            return False
         eskf = self.eskf
         past = eskf.attitude_at(t_m)
         if past is None:
             return False
         p_B, q_WB = past
         R = mat_from_q(q_WB)
-        r_W = mat_vec(R, fix.p_BD_m)
+        r_W = mat_vec(R, p_BD)
         rep = self._report
         c = self.config
         if (
@@ -357,7 +366,7 @@ class FlightComputer:
             and max(abs(v) for v in rep.v_WD_mps) < 0.05
         ):
             sig = max(rep.sigma_p_m, rep.sigma_z_m)
-            eskf.update_camera_fix(t_m, fix.p_BD_m, rep.p_WD_m, sig)
+            eskf.update_camera_fix(t_m, p_BD, rep.p_WD_m, sig)
         deck = self.deck
         if not deck.valid:
             return self._acquire(t_nav, t_m, p_B, r_W)
@@ -369,6 +378,21 @@ class FlightComputer:
             rng = math.sqrt(r_W[0] ** 2 + r_W[1] ** 2 + r_W[2] ** 2)
             deck.update_attitude(t_nav, t_m, roll, pitch, rng)
         return ok
+
+    def _fix_position(self, fix: LandingTargetFix) -> Vec3 | None:
+        """The deck in body axes: the sender's position, or its image angles and distance."""
+        if fix.position_valid:
+            return fix.p_BD_m
+        if fix.distance_m is None or not fix.distance_m > 0.0:
+            return None  # angles alone: no range, no fix
+        # Ray in camera axes (x right, y down-image, z along the optical axis), scaled to range.
+        tx, ty = math.tan(fix.angle_x_rad), math.tan(fix.angle_y_rad)
+        n = math.sqrt(tx * tx + ty * ty + 1.0)
+        d = fix.distance_m / n
+        c = self.config
+        ray = mat_vec(c.camera_R_BC, (tx * d, ty * d, d))
+        p = c.camera_p_BC_m
+        return (p[0] + ray[0], p[1] + ray[1], p[2] + ray[2])
 
     def _acquire(self, t_nav: float, t_m: float, p_B: Vec3, r_W: Vec3) -> bool:
         """Gate a detection against the deck report; N consecutive in a window acquire."""

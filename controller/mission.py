@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from enum import Enum
 from typing import NamedTuple
 
@@ -235,6 +235,20 @@ class Guidance:
         op, ov, oa = self._offset_now(t, deck, self._last)
         self._seg = Quintic3D.solve(t, op, ov, oa, target[0], target[1], _Z, remaining)
         self._gen = deck.generation
+
+    def shift(self, d: Vec3) -> None:
+        """Move a reference in W by ``d`` (the vehicle filter's own correction): the vehicle
+        was not where it was believed to be, it did not move, so it must not be chased.
+        A deck-relative reference needs nothing (it moves with the estimate)."""
+        if self._mode is not _Mode.WORLD or d == _Z:
+            return
+        axes = []
+        for ax, di in zip(self._seg.axes, d, strict=True):
+            c = ax.c
+            axes.append(replace(ax, c=(c[0] + di, c[1], c[2], c[3], c[4], c[5])))
+        self._seg = replace(self._seg, axes=(axes[0], axes[1], axes[2]))
+        p, v, a = self._last
+        self._last = ((p[0] + d[0], p[1] + d[1], p[2] + d[2]), v, a)
 
     def world(self, t: float, target_p: Vec3, target_v: Vec3, duration_s: float) -> None:
         """Re-plan in W from the present reference state."""

@@ -94,3 +94,25 @@ def test_an_abort_request_is_honoured_at_the_next_step():
 def test_config_rejects_nonsense():
     with pytest.raises(ConfigError, match="control_period_s"):
         FlightComputerConfig(control_period_s=1.0)
+
+
+def test_a_fix_with_angles_and_distance_only_gives_the_same_position():
+    from hilmsg.sensors import LandingTargetFix
+
+    fc = FlightComputer()
+    p_BD = (0.3, -0.2, -2.05)  # deck below, camera 5 cm under the centre of mass
+    p_C = (0.2, -0.3, 2.0)  # the same point in camera axes (x = −y_B, y = −x_B, z = −z_B)
+    fix = LandingTargetFix(
+        0,
+        0,
+        0,
+        0,
+        math.atan2(p_C[0], p_C[2]),
+        math.atan2(p_C[1], p_C[2]),
+        math.dist((0, 0, 0), p_C),
+        (0.0, 0.0, 0.0),
+        False,
+    )
+    assert fc._fix_position(fix) == pytest.approx(p_BD, abs=1e-9)
+    no_range = LandingTargetFix(0, 0, 0, 0, 0.1, 0.1, None, (0.0, 0.0, 0.0), False)
+    assert fc._fix_position(no_range) is None  # angles alone give no fix

@@ -264,3 +264,17 @@ def test_every_parameter_carries_its_unit_in_its_name():
     for f in fields(MissionParams):
         assert f.name in unitless or f.name.endswith(units), f.name
     assert np.isfinite(MissionParams().gear_height_m)
+
+
+def test_a_filter_correction_moves_a_world_reference_but_not_a_deck_one():
+    g = Guidance(0.0, (0.0, 0.0, 5.0), 0.0)
+    d = deck((0.0, 0.0, -3.0), valid=False)
+    before = g.reference(1.0, d).p
+    g.shift((0.5, -0.2, 1.0))  # the estimate moved: the vehicle did not
+    after = g.reference(1.0, d).p
+    assert after == pytest.approx((before[0] + 0.5, before[1] - 0.2, before[2] + 1.0))
+    dv = deck((0.0, 0.0, -3.0), p_B=(0.0, 0.0, 5.0))
+    g.deck(1.0, dv, (0.0, 0.0, 2.0), 5.0)
+    r0 = g.reference(2.0, dv).p
+    g.shift((1.0, 1.0, 1.0))
+    assert g.reference(2.0, dv).p == pytest.approx(r0)
