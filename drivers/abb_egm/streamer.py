@@ -23,7 +23,9 @@ position and the newest target handed in. Phases::
 Checks, each refusing the target (nothing of it is sent; HOLD instead):
 finite values, the loop's ``UNREACHABLE`` verdict, position limits with
 margin, feed-forward speed, and speed and acceleration of the target stream
-against the previous accepted targets (by their stamps). Every non-HOLD
+against the previous accepted targets (by their stamps). A refusal clears that
+history: if the stream stays where it jumped to, the next targets pass and
+are reached by a ramp from the held position. Every non-HOLD
 command is then guarded once more before it leaves: position limits and the
 step from the previous command against speed × elapsed time × ``guard_slack``
 (the slack absorbs a loop at the robot's rate being sampled with jitter: up to
