@@ -38,7 +38,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     rows = trace.data
     law = Backstepping(PAPER_VEHICLE)
     inputs = []
-    for r in rows[:: max(1, len(rows) // 1000)]:
+    # Python floats, as the loop hands them over (x.tolist()): numpy scalars are slower.
+    for r in rows[:: max(1, len(rows) // 1000)].tolist():
         phi, theta = r[COL["roll_rad"]], r[COL["pitch_rad"]]
         meas = Measured(
             (r[1], r[2], r[3]),
@@ -50,6 +51,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         ref = Reference(
             (r[COL["x_ref_m"]], r[COL["y_ref_m"]], r[COL["z_ref_m"]]),
             (r[COL["vx_ref_mps"]], r[COL["vy_ref_mps"]], r[COL["vz_ref_mps"]]),
+            (0.0, 0.0, 0.0),
+            PAPER.start_yaw_rad,  # the run's heading (a zero yaw reference would saturate)
         )
         inputs.append((meas, ref))
 
