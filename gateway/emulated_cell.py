@@ -57,8 +57,9 @@ def cell_emulator_config(cfg: CellConfig, geom: CellGeometry, seed: int = 0) -> 
         limits=limits,
         initial_joints_rad=tuple(math.radians(a) for a in r.home_deg),  # type: ignore[arg-type]
         initial_track_m=r.home_track_m,
-        # The RAPID main loop of docs/egm re-runs EGMRunJoint after a motion ends or a
-        # comm timeout (its error handler), as a lab program does.
+        # The RAPID main loop re-runs EGMRunJoint 1 s after a motion ends by convergence.
+        # A comm timeout (41822) stops RAPID as on a real controller: the supervisor starts
+        # the drivers before the emulated cell so that the first datagrams are answered.
         rerun_after_s=1.0,
     )
     stewart = EmulatorConfig(host=cfg.stewart.controller_host, port=cfg.stewart.controller_port)
