@@ -197,6 +197,49 @@ def prediction_variance(
 
 
 @jit
+def channel_measurement(
+    HIST: np.ndarray,
+    HI: np.ndarray,
+    I: np.ndarray,
+    OM: np.ndarray,
+    NK: np.ndarray,
+    c: int,
+    t_m: float,
+    delay: float,
+    h: np.ndarray,
+) -> tuple[bool, float]:
+    """h and the input term so that the channel's value at t_m = h·x(now) + term.
+
+    m(t_m) = m(now) − ṁ(now)·Δt + [I1(now) − I1(t_m)]·Δt − [I2(now) − I2(t_m) − I1(t_m)·Δt].
+    False when t_m is older than the channel's history.
+    """
+    H = HIST.shape[1]
+    i = (HI[0] - 1) % H
+    found = False
+    i1m = i2m = 0.0
+    for _ in range(H):
+        ti = HIST[c, i, 0]
+        if ti == -np.inf:
+            break
+        if ti <= t_m:
+            i1m, i2m = HIST[c, i, 1], HIST[c, i, 2]
+            found = True
+            break
+        i = (i - 1) % H
+    if not found:
+        return False, 0.0
+    for k in range(h.shape[0]):
+        h[k] = 0.0
+    h[0], h[1] = 1.0, -delay
+    for k in range(NK[c]):
+        a = OM[c, k] * delay
+        h[2 + 2 * k] = math.cos(a)
+        h[3 + 2 * k] = -math.sin(a)
+    i1, i2 = I[c, 0], I[c, 1]
+    return True, (i1 - i1m) * delay - (i2 - i2m - i1m * delay)
+
+
+@jit
 def channel_innovation(
     x: np.ndarray, P: np.ndarray, h: np.ndarray, n: int, z_minus_input: float, r: float
 ) -> tuple[float, float]:
@@ -490,31 +533,11 @@ class DeckEstimator:
 
     def _measurement(self, c: int, delay_s: float, t_m: float) -> tuple[np.ndarray, float] | None:
         """(h, input term): the channel's value at t_m = h·x(now) + input term."""
-        hist = self.HIST[c]
-        H = hist.shape[0]
-        i = (self.HI[0] - 1) % H
-        past = None
-        for _ in range(H):
-            ti = hist[i, 0]
-            if ti == -math.inf:
-                break  # older than the channel's start: no data
-            if ti <= t_m:
-                past = (float(hist[i, 1]), float(hist[i, 2]))
-                break
-            i = (i - 1) % H
-        if past is None:
-            return None
-        i1m, i2m = past
-        i1, i2 = float(self.I[c, 0]), float(self.I[c, 1])
-        h = np.zeros(self.X.shape[1])
-        h[0], h[1] = 1.0, -delay_s
-        for k in range(int(self.NK[c])):
-            a = float(self.OM[c, k]) * delay_s
-            h[2 + 2 * k] = math.cos(a)
-            h[3 + 2 * k] = -math.sin(a)
-        # m(t_m) = m(now) − ṁ(now)·Δt + [I1(now) − I1(t_m)]·Δt − [I2(now) − I2(t_m) − I1(t_m)·Δt]
-        term = (i1 - i1m) * delay_s - (i2 - i2m - i1m * delay_s)
-        return h, term
+        h = np.empty(self.X.shape[1])
+        ok, term = channel_measurement(
+            self.HIST, self.HI, self.I, self.OM, self.NK, c, t_m, delay_s, h
+        )
+        return (h, float(term)) if ok else None
 
     def _n(self, c: int) -> int:
         return 2 + 2 * int(self.NK[c])
