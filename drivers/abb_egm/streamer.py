@@ -13,10 +13,14 @@ position and the newest target handed in. Phases::
   when targets go stale (none fresh for ``stale_after_s``), when the loop asks
   for ``hold``, and when a target or a command is refused. A moving reference
   is never replayed.
-* **RAMP_IN**: a smoothstep blend from the held position to the (moving) target;
-  its duration is at least ``ramp_s`` and long enough that the blend uses at
-  most half of each axis's speed limit.
-* **STREAM**: the newest target, with its speed feed-forward if enabled.
+* **RAMP_IN**: joint mode: a pursuit of the (moving) target from the held
+  position, per axis, at most the speed and acceleration a streamed target may
+  have (the stream checks' limits and tolerances), braking so as to arrive at
+  the target's own speed; it joins the stream when within one cycle of it, after
+  at least ``ramp_s``. Pose mode: a smoothstep blend of at least ``ramp_s``,
+  long enough that it uses at most half of each axis's speed limit.
+* **STREAM**: the newest target, advanced along its speed feed-forward by its
+  age (at most ``extrapolate_s``), with the feed-forward if enabled.
 * **RAMP_OUT**: on deactivation, the last commanded velocity decays linearly
   to zero at the acceleration limit, then HOLD at the end point.
 
@@ -98,6 +102,10 @@ class StreamerConfig:
     ramp_s: float = 0.5
     speed_feedforward: bool = True
     guard_slack: float = 2.0
+    # While fresh, a streamed target is advanced along its own speed feed-forward by its
+    # age (at most this long): a loop cycle that comes late then does not freeze the
+    # command and make it jump on the next one. 0 turns it off.
+    extrapolate_s: float = 0.02
 
     def __post_init__(self) -> None:
         if not 0.001 <= self.cycle_s <= 0.5:
@@ -106,6 +114,8 @@ class StreamerConfig:
             raise ConfigError("stale_after_s must be at least one robot cycle")
         if self.ramp_s < 0 or self.guard_slack < 1:
             raise ConfigError("ramp_s >= 0 and guard_slack >= 1 required")
+        if not 0.0 <= self.extrapolate_s <= self.stale_after_s:
+            raise ConfigError("extrapolate_s must be within [0, stale_after_s]")
 
 
 def smoothstep(tau: float) -> float:
@@ -136,6 +146,8 @@ class _Streamer(ABC):
         self._ramp_t0 = 0
         self._ramp_T = 0.0
         self._out_rate: Vector = ()
+        self._pursuit_v: Vector = ()
+        self._pursuit_t0 = -1
         # Counters for health and tests.
         self.refused = 0
         self.guard_trips = 0
@@ -250,7 +262,7 @@ class _Streamer(ABC):
                 xd = None
             elif xd is None:
                 xd = self._zero_rate()
-            cmd = Command(cur.x, xd, Phase.STREAM, "")
+            cmd = Command(self._extrapolated(cur, now_ns), xd, Phase.STREAM, "")
             try:
                 self._guard(cmd, now_ns)
             except SafetyError:
@@ -350,6 +362,13 @@ class _Streamer(ABC):
         assert cur is not None
         target_xd = cur.xd if (ff and cur.xd is not None) else None
         if self.phase is Phase.RAMP_IN:
+            pursued = self._pursue(now_ns, cur, target_xd)
+            if pursued is not None:
+                x, xd, arrived = pursued
+                if arrived and (now_ns - self._ramp_t0) * 1e-9 >= self.config.ramp_s:
+                    self.phase = Phase.STREAM
+                    return Command(self._extrapolated(cur, now_ns), target_xd, Phase.STREAM, "")
+                return Command(x, xd if ff else None, Phase.RAMP_IN, "ramp in")
             s = smoothstep(tau)
             if tau >= 1.0:
                 self.phase = Phase.STREAM
@@ -361,7 +380,20 @@ class _Streamer(ABC):
                 return Command(x, xd, Phase.RAMP_IN, "ramp in")
         if ff and target_xd is None:
             target_xd = self._zero_rate()
-        return Command(cur.x, target_xd, Phase.STREAM, "")
+        return Command(self._extrapolated(cur, now_ns), target_xd, Phase.STREAM, "")
+
+    def _extrapolated(self, cur: Setpoint, now_ns: int) -> Vector:
+        """The target advanced along its feed-forward by its age (≤ ``extrapolate_s``)."""
+        if not self.config.speed_feedforward or cur.xd is None or self.config.extrapolate_s <= 0:
+            return cur.x
+        age = min(max((now_ns - cur.rx_ns) * 1e-9, 0.0), self.config.extrapolate_s)
+        return cur.x if age <= 0.0 else self._advance(cur.x, cur.xd, age)
+
+    def _pursue(
+        self, now_ns: int, cur: Setpoint, target_xd: Vector | None
+    ) -> tuple[Vector, Vector, bool] | None:
+        """A ramp in that respects the limits while the target moves; None: use the blend."""
+        return None
 
     def _guard(self, cmd: Command, now_ns: int) -> None:
         # A ramp in may start from a measured position inside the margin band; a
@@ -487,6 +519,71 @@ class JointStreamer(_Streamer):
     def _ramp_in_time(self, a: Vector, b: Vector) -> float:
         # smoothstep's peak slope is 1.5/T: keep it within half of each axis's speed.
         return max(3.0 * abs(y - x) / v for x, y, v in zip(a, b, self._speed, strict=True))
+
+    # Ramp in as a pursuit: from rest (or the last command), per axis, the speed that
+    # closes the gap to the moving target and can still brake to its speed on arrival
+    # (discrete braking at the acceleration limit), rate-limited by that acceleration and
+    # clamped to a fraction of the axis speed. It never asks more than the limits, however
+    # the target moves; it arrives when position and speed are within one cycle of it.
+    def _stream_rate(self) -> Vector:
+        """The targets' own speed from the last two accepted (a loop without feed-forward)."""
+        h = self._history
+        if len(h) == 2 and h[1].stamp_ns > h[0].stamp_ns:
+            rate = self._rate(h[0].x, h[1].x, (h[1].stamp_ns - h[0].stamp_ns) * 1e-9)
+            return self._clamp_rate(rate)
+        return self._zero_rate()
+
+    pursuit_speed_fraction = 1.0
+    pursuit_accel_fraction = 1.0
+
+    def _pursue(
+        self, now_ns: int, cur: Setpoint, target_xd: Vector | None
+    ) -> tuple[Vector, Vector, bool] | None:
+        last = self._last
+        x0 = last[0] if last is not None else self._ramp_from
+        # The pursuit's own speed (not differentiated from jittery arrival times); a new
+        # ramp starts from rest (HOLD) or from where the last command was heading.
+        if self._pursuit_t0 != self._ramp_t0 or len(self._pursuit_v) != len(x0):
+            self._pursuit_t0 = self._ramp_t0
+            self._pursuit_v = self._zero_rate()
+        v0 = self._pursuit_v
+        # The robot's own cycle, not the jittery time between datagram arrivals.
+        dt = self.config.cycle_s
+        goal = self._extrapolated(cur, now_ns)
+        vt = target_xd if target_xd is not None else self._stream_rate()
+        xs, vs = [], []
+        arrived = True
+        # The pursuit may do what a streamed target is allowed to (the stream checks'
+        # tolerances), no more: so a target at those limits can still be caught.
+        kv = self.pursuit_speed_fraction * (1.0 + self.limits.speed_tolerance)
+        ka = self.pursuit_accel_fraction * (1.0 + self.limits.accel_tolerance)
+        for x, v_prev, g, v_t, vmax, amax in zip(
+            x0, v0, goal, vt, self._speed, self._accel, strict=True
+        ):
+            a = ka * amax
+            ad = a * dt
+            d = g - x - v_t * dt  # the gap as it will be after this cycle's target motion
+            if abs(d) <= ad * dt and abs(v_prev - v_t) <= ad:
+                # Within one cycle's acceleration of the target: take it (no chatter).
+                xs.append(g)
+                vs.append(v_t)
+                continue
+            arrived = False
+            # Exact discrete braking: from k·a·dt the axis stops (relative to the target)
+            # in k steps covering a·dt²·k(k+1)/2, so k = sqrt(2|d|/(a·dt²) + 1/4) − 1/2.
+            k = math.sqrt(2.0 * abs(d) / (ad * dt) + 0.25) - 0.5
+            v_des = v_t + math.copysign(k * ad, d)
+            v = min(max(v_des, v_prev - ad), v_prev + ad)
+            v = min(max(v, -kv * vmax), kv * vmax)
+            xs.append(x + v * dt)
+            vs.append(v)
+        self._pursuit_v = tuple(vs)
+        # Without feed-forward the target's speed is known only from two targets.
+        if target_xd is None and len(self._history) < 2:
+            arrived = False
+        lo, hi = self._lo, self._hi
+        xs = [min(max(v, lo_i), hi_i) for v, lo_i, hi_i in zip(xs, lo, hi, strict=True)]
+        return tuple(xs), tuple(vs), arrived
 
     def _ramp_out_time(self, rate: Vector) -> float:
         return max(abs(r) / a for r, a in zip(rate, self._accel, strict=True))

@@ -104,16 +104,24 @@ def test_inactive_driver_answers_and_holds():
 
 def test_deactivate_ramps_down_and_holds_then_close_is_idempotent():
     with rig() as r:
-        feeder = Feeder(r.driver, sine_a1(amplitude=0.2, hz=1.0)).start()
+        feeder = Feeder(r.driver, sine_a1(amplitude=0.1, hz=1.0)).start()
         r.wait_streaming()
         wait_sent(r, 50)
         feeder.stop()
         r.driver.deactivate()
         assert r.driver.phase is Phase.HOLD
         r.driver.deactivate()  # idempotent
-        q = r.robot.joints().q_rad
+        wait_sent(r, 5)
+        fb = r.driver.feedback
+        assert fb is not None
+        held = fb.q_sent_rad
         wait_sent(r, 60)
-        assert r.robot.joints().q_rad == pytest.approx(q, abs=2e-3)
+        fb = r.driver.feedback
+        assert fb is not None
+        # The command stays where the ramp down ended, and the robot settles onto it (it
+        # still closes its own tracking lag after the command has stopped).
+        assert fb.q_sent_rad == pytest.approx(held, abs=1e-12)
+        assert r.robot.joints().q_rad == pytest.approx(held, abs=2e-3)
     r.driver.close()
     assert r.driver.state is LifecycleState.CLOSED
 

@@ -49,23 +49,67 @@ def test_holds_the_measured_position_before_any_target():
 def test_ramps_in_then_streams_the_target():
     s = streamer()
     target = tuple(v + 0.01 for v in MEASURED)
-    cmds, _ = run(s, [target] * 40)
+    cmds, _ = run(s, [target] * 80)
     phases = [c.phase for c in cmds]
     assert phases[0] is Phase.RAMP_IN and phases[-1] is Phase.STREAM
     assert cmds[-1].x == target
     a1 = [c.x[0] for c in cmds]
-    assert all(b >= a for a, b in itertools.pairwise(a1))  # monotone blend, no overshoot
+    # No overshoot beyond one cycle's acceleration (a·dt² = 0.08 mrad on A1).
+    assert max(a1) <= target[0] + LIM.accel[0] * 0.004**2
 
 
-def test_ramp_lasts_long_enough_for_half_the_speed_limit():
+def _rates(cmds):
+    x = [c.x for c in cmds]
+    v = [[(b[i] - a[i]) / 0.004 for i in range(7)] for a, b in itertools.pairwise(x)]
+    acc = [[(b[i] - a[i]) / 0.004 for i in range(7)] for a, b in itertools.pairwise(v)]
+    return v, acc
+
+
+def test_ramp_in_stays_within_the_speed_and_acceleration_limits():
     s = streamer(ramp_s=0.0)
     far = list(MEASURED)
-    far[0] += 0.3  # 0.3 rad on A1 (75 °/s): 3 × 0.3 / 1.309 = 0.69 s
+    far[0] += 0.3  # 0.3 rad on A1 (75 °/s, 300 °/s²)
     cmds, _ = run(s, [tuple(far)] * 250)
+    assert cmds[-1].phase is Phase.STREAM and cmds[-1].x[0] == pytest.approx(far[0])
+    v, acc = _rates(cmds)
+    # Within what a streamed target may do: the limits with the stream checks' tolerances.
+    v_max = LIM.speed[0] * (1 + LIM.speed_tolerance)
+    a = LIM.accel[0] * (1 + LIM.accel_tolerance)
+    assert max(abs(r[0]) for r in v) <= v_max * 1.001
+    assert max(abs(r[0]) for r in acc) <= a * 1.001
+    # As fast as those limits allow: accelerate, cruise, brake.
     n_ramp = sum(c.phase is Phase.RAMP_IN for c in cmds)
-    assert n_ramp * CYCLE / 1e9 == pytest.approx(3 * 0.3 / LIM.speed[0], abs=0.01)
-    steps = [abs(b.x[0] - a.x[0]) / 0.004 for a, b in itertools.pairwise(cmds)]
-    assert max(steps) <= 0.5 * LIM.speed[0] * 1.001
+    t_min = 0.3 / v_max + v_max / a
+    assert t_min - 0.01 <= n_ramp * 0.004 <= t_min + 0.1
+
+
+def test_ramp_in_catches_a_target_moving_near_the_speed_limit():
+    # After a hold the target is already moving at 60 % of the track's speed and A1's: the
+    # ramp pursues it within the limits (no guard trip) and then streams it.
+    s = streamer(ramp_s=0.0)
+    speed = [0.0] * 7
+    speed[0], speed[6] = 0.6 * LIM.speed[0], 0.6 * LIM.speed[6]
+    moving = [
+        tuple(m + v * 0.004 * i for m, v in zip(MEASURED, speed, strict=True)) for i in range(700)
+    ]
+    cmds, _ = run(s, moving)
+    assert s.guard_trips == 0
+    assert cmds[-1].phase is Phase.STREAM
+    v, acc = _rates([c for c in cmds if c.phase is Phase.RAMP_IN])
+    assert max(abs(r[6]) for r in v) <= LIM.speed[6] * (1 + LIM.speed_tolerance) * 1.001
+    assert max(abs(r[6]) for r in acc) <= LIM.accel[6] * (1 + LIM.accel_tolerance) * 1.001
+
+
+def test_a_late_target_is_extrapolated_along_its_speed_not_frozen():
+    s = streamer()
+    v = 0.1
+    moving = [tuple(m + v * 0.004 * i for m in MEASURED) for i in range(200)]
+    _cmds, t = run(s, moving)
+    last = sp(moving[-1], t - CYCLE, 10_000, xd=(v,) * 7)
+    a = s.step(t, MEASURED, last, True)  # the loop is late: no new target this cycle
+    b = s.step(t + CYCLE, MEASURED, last, True)
+    assert a.phase is Phase.STREAM and b.phase is Phase.STREAM
+    assert b.x[0] - a.x[0] == pytest.approx(v * 0.004, rel=1e-6)  # still moving, smoothly
 
 
 def test_stale_targets_hold_the_measured_position_with_zero_speed():
