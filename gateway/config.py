@@ -173,6 +173,10 @@ class RobotSection(_Model):
     # The loop plans within this fraction of the datasheet speeds (and the track's), so the
     # EGM driver's checks at the full speeds keep a margin for its ramps and for jitter.
     plan_speed_fraction: float = Field(0.9, gt=0.1, le=1.0)
+    # The EGM driver holds when no target is fresh for this long (and advances a fresh one
+    # along its speed until then). 40 ms = 10 cycles: a Python cell on a shared host sees
+    # multi-millisecond stalls; a dedicated real-time host may use the driver's 20 ms.
+    stale_ms: float = Field(40.0, ge=8.0, le=200.0)
     # Where the emulated robot starts (A1..A6 in degrees, the track in m).
     home_deg: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 30.0, 0.0)
     home_track_m: float = 1.0

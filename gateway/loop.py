@@ -32,13 +32,17 @@ import contextlib
 import json
 import logging
 import math
+import multiprocessing
+import os
 import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Any
 
 import numpy as np
 
@@ -114,6 +118,35 @@ def nominal_poses(
     )
     XD = np.array([_deck_pose(scenario, float(ti)) for ti in t])
     return t, XB, XD
+
+
+_GEOMETRY_CACHE: dict[str, CellGeometry] = {}
+
+
+def _check_worker_init() -> None:
+    """The check process runs at normal priority (it inherits the loop's SCHED_FIFO)."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    with contextlib.suppress(OSError):
+        os.nice(5)
+
+
+def check_job(
+    cfg_json: str, scenario: FlightScenario
+) -> tuple[str, np.ndarray | None, np.ndarray | None]:
+    """The reachability check of one scenario (run in a worker process, off the GIL of the
+    loop): ("" or where and why it fails, robot start coordinates, platform start lengths)."""
+    from gateway.cell import build_geometry
+
+    geom = _GEOMETRY_CACHE.get(cfg_json)
+    if geom is None:
+        geom = _GEOMETRY_CACHE[cfg_json] = build_geometry(CellConfig.model_validate_json(cfg_json))
+    t, XB, XD = nominal_poses(scenario, 0.02)
+    check = check_scenario(
+        geom.mapping, geom.new_ik(), geom.platform, t, XB, XD, geom.allocation, strict=False
+    )
+    q_start = np.array(check.q_robot[0]) if check.ok else None
+    return ("" if check.ok else check.summary()), q_start, np.array(check.platform_lengths_m[0])
 
 
 def _deck_pose(scenario: FlightScenario, t: float) -> np.ndarray:
@@ -272,6 +305,7 @@ class CellLoop:
         self.scenarios = scenarios or _builtin_scenario
         self.dt = geom.dt_s
         self.ik: RealTimeIk = geom.new_ik()
+        self.check_pool: Executor | None = None  # set by run_loop: checks in another process
         self.allocator = DeckAllocator(geom)
         k = self.keys
         self.robot_fb = bus.latest(k.robot_feedback, RobotFeedback)
@@ -325,7 +359,8 @@ class CellLoop:
         self.phase = to
 
     def select(self, name: str, overrides: dict[str, object] | None = None) -> None:
-        """Select a scenario; the reachability check runs in the background."""
+        """Select a scenario; the reachability check runs in the background (in the check
+        process when there is one, so that it never takes the cycle's interpreter lock)."""
         if self.armed:
             raise ConfigError("scenario selection refused: the cell is armed (abort or reset)")
         scenario = self.scenarios(name)
@@ -333,26 +368,28 @@ class CellLoop:
             scenario = _apply_overrides(scenario, overrides)
         prepared = PreparedScenario(scenario)
         self.prepared = prepared
-        threading.Thread(
-            target=self._check, args=(prepared,), name="scenario-check", daemon=True
-        ).start()
+        if self.check_pool is None:
+            threading.Thread(
+                target=self._check, args=(prepared,), name="scenario-check", daemon=True
+            ).start()
+            return
+        future = self.check_pool.submit(check_job, self.cfg.model_dump_json(), scenario)
+        future.add_done_callback(lambda f: self._checked(prepared, f))
+
+    def _checked(self, prepared: PreparedScenario, future: Future[Any]) -> None:
+        try:
+            text, q_start, lengths = future.result()
+            prepared.q_start, prepared.lengths_start, prepared.check_text = q_start, lengths, text
+        except Exception as exc:  # a check that crashes is a failed check, said why
+            log.exception("scenario check failed")
+            prepared.check_text = f"reachability check failed: {exc}"
+        finally:
+            prepared.done.set()
 
     def _check(self, prepared: PreparedScenario) -> None:
         try:
-            t, XB, XD = nominal_poses(prepared.scenario, 0.02)
-            check = check_scenario(
-                self.geom.mapping,
-                self.geom.new_ik(),
-                self.geom.platform,
-                t,
-                XB,
-                XD,
-                self.geom.allocation,
-                strict=False,
-            )
-            prepared.q_start = None if not check.ok else np.array(check.q_robot[0])
-            prepared.lengths_start = np.array(check.platform_lengths_m[0])
-            prepared.check_text = "" if check.ok else check.summary()
+            text, q_start, lengths = check_job(self.cfg.model_dump_json(), prepared.scenario)
+            prepared.q_start, prepared.lengths_start, prepared.check_text = q_start, lengths, text
         except Exception as exc:  # a check that crashes is a failed check, said why
             log.exception("scenario check failed")
             prepared.check_text = f"reachability check failed: {exc}"
@@ -510,12 +547,13 @@ class CellLoop:
     def _start_flight(self) -> None:
         assert self.prepared is not None and self._prep is not None
         sc = self.prepared.scenario
-        fb = self.robot_fb.message
-        q0 = self._measured_q(fb) if fb is not None else self.prepared.q_start
+        # Start from the last command (the end of the move to start, at rest), not from the
+        # measured joints: the robot lags its commands, and starting the IK there would make
+        # the command jump back (the driver refuses that as an acceleration spike).
+        q0 = self._last_q if self._last_q is not None else self.prepared.q_start
         assert q0 is not None
-        self.ik_state = self.ik.initial_state(
-            np.clip(q0, self.ik.robot.config.lower, self.ik.robot.config.upper)
-        )
+        cfg = self.ik.robot.config
+        self.ik_state = self.ik.initial_state(np.clip(q0, cfg.lower, cfg.upper))
         self.flight = IdealFlight(sc, self.dt / self._time_scale, self.cfg.loop.physics_substeps)
         self.t_s = 0.0
         self.mode = Mode.FLYING
@@ -713,16 +751,25 @@ def _apply_overrides(scenario: FlightScenario, overrides: dict[str, object]) -> 
 
 def run_loop(cfg: CellConfig, geom: CellGeometry, bus: Bus, stop: threading.Event) -> CycleStats:
     """Run the loop on the wall clock at the configured rate until ``stop`` is set."""
-    from gateway.rt import Periodic, try_realtime
+    from gateway.rt import Periodic
 
     # The bus's callback threads share the GIL with the cycle: hand it back within 0.5 ms
     # (CPython's default 5 ms switch interval would delay a deadline by up to that much).
     sys.setswitchinterval(0.0005)
+    # Load the compiled kernels now: loading them in the first flying cycle took ~0.2 s,
+    # fifty missed deadlines and an abort.
+    from controller.closed_loop import warm_up
+
+    warm_up()
     loop = CellLoop(cfg, geom, bus)
+    pool = ProcessPoolExecutor(
+        max_workers=1,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_check_worker_init,
+    )
+    loop.check_pool = pool
     keys = Keys(cfg.cell.name)
     bus.declare_alive(keys.alive("loop"))
-    if cfg.loop.realtime:
-        log.info("loop scheduling: %s", try_realtime())
     loop.select(cfg.scenario.default)
     periodic = Periodic(cfg.loop.rate_hz, spin_us=cfg.loop.spin_us)
     loop.stats = periodic.stats
@@ -732,4 +779,5 @@ def run_loop(cfg: CellConfig, geom: CellGeometry, bus: Bus, stop: threading.Even
         with contextlib.suppress(Exception):
             loop.abort("the loop is stopping")
             loop.cycle((loop._slot or 0) + 1, time.monotonic_ns())
+        pool.shutdown(wait=False, cancel_futures=True)
     return periodic.stats

@@ -99,6 +99,8 @@ def child_specs(cfg: CellConfig, cell_file: Path) -> list[Child]:
         str(r.egm_port),
         "--controller",
         r.controller_host,
+        "--stale-ms",
+        str(r.stale_ms),
         *bus_args,
     ]
     if r.track:

@@ -11,8 +11,10 @@ the cell's port, every other process listens on an ephemeral loopback port and
 connects to it; gossip then meshes the peers. A multi-host cell sets
 ``mode = "client"`` or ``"peer"`` with ``connect`` pointing at Zenoh routers.
 
-Subscriptions never block Zenoh's receive thread: callbacks only decode and
-store (``Latest``) or hand over to a bounded queue owned by the caller.
+Subscriptions never block Zenoh's threads: every subscription is a Zenoh ring
+channel drained by a thread of this process, which decodes and stores
+(``Latest``) or calls the caller's callback; a slow consumer loses the oldest
+samples rather than stalling the cell's messages.
 """
 
 from __future__ import annotations
@@ -178,27 +180,49 @@ class ZenohBus:
     def _count_error(self, _reason: str) -> None:
         self.decode_errors += 1
 
-    def subscribe(self, key: str, cls: type[M], callback: Callable[[M, int], None]) -> None:
-        handle = _decoding_callback(cls, callback, self._count_error)
+    # Every subscription is a Zenoh ring channel drained by a thread of ours: Zenoh's own
+    # threads never wait for the interpreter lock (a Python callback on them holds up every
+    # message they carry, for everyone: runtime.md), and a slow consumer loses the oldest
+    # samples instead of blocking the sender. The thread stamps ``rx_ns`` as it takes each
+    # sample and exits when the subscription is undeclared (the channel closes).
+    def _drain(self, sub: Any, handle: Callable[[Any, int], None], name: str) -> None:
+        receiver = sub.handler  # its own object: undeclaring ``sub`` does not borrow it
 
-        def on_sample(sample: Any) -> None:
-            rx_ns = time.monotonic_ns()
-            try:
-                handle(sample.payload.to_bytes(), rx_ns)
-            except Exception:  # a callback must never kill Zenoh's thread
-                self.decode_errors += 1
+        def run() -> None:
+            while True:
+                try:
+                    sample = receiver.recv()
+                except Exception:
+                    return  # closed: the subscription was undeclared
+                try:
+                    handle(sample, time.monotonic_ns())
+                except Exception:  # a consumer's bug must not end the subscription
+                    self.decode_errors += 1
 
-        self._keep(self._session.declare_subscriber(key, on_sample))
+        threading.Thread(target=run, name=f"bus {name}", daemon=True).start()
 
-    def subscribe_raw(self, key: str, callback: Callable[[str, bytes, int], None]) -> None:
-        def on_sample(sample: Any) -> None:
-            rx_ns = time.monotonic_ns()
-            try:
-                callback(str(sample.key_expr), sample.payload.to_bytes(), rx_ns)
-            except Exception:
-                self.decode_errors += 1
+    def _declare(self, key: str, capacity: int, handle: Callable[[Any, int], None]) -> None:
+        ring: Any = self._zenoh.handlers.RingChannel(capacity)
+        sub = self._keep(self._session.declare_subscriber(key, ring))
+        self._drain(sub, handle, key)
 
-        self._keep(self._session.declare_subscriber(key, on_sample))
+    def subscribe(
+        self,
+        key: str,
+        cls: type[M],
+        callback: Callable[[M, int], None],
+        capacity: int = 4096,
+    ) -> None:
+        decode = _decoding_callback(cls, callback, self._count_error)
+        self._declare(key, capacity, lambda sample, rx: decode(sample.payload.to_bytes(), rx))
+
+    def subscribe_raw(
+        self, key: str, callback: Callable[[str, bytes, int], None], capacity: int = 65536
+    ) -> None:
+        def handle(sample: Any, rx_ns: int) -> None:
+            callback(str(sample.key_expr), sample.payload.to_bytes(), rx_ns)
+
+        self._declare(key, capacity, handle)
 
     def latest(self, key: str, cls: type[M]) -> Latest[M]:
         holder: Latest[M] = Latest()
@@ -207,17 +231,9 @@ class ZenohBus:
             holder.decode_errors += 1
             holder.last_error = reason
 
-        handle = _decoding_callback(cls, holder.offer, on_error)
-
-        def on_sample(sample: Any) -> None:
-            rx_ns = time.monotonic_ns()
-            try:
-                handle(sample.payload.to_bytes(), rx_ns)
-            except Exception as exc:
-                holder.decode_errors += 1
-                holder.last_error = repr(exc)
-
-        self._keep(self._session.declare_subscriber(key, on_sample))
+        decode = _decoding_callback(cls, holder.offer, on_error)
+        # A short ring: only the newest matters.
+        self._declare(key, 8, lambda sample, rx: decode(sample.payload.to_bytes(), rx))
         return holder
 
     def declare_alive(self, key: str) -> None:
@@ -225,14 +241,11 @@ class ZenohBus:
 
     def watch_alive(self, key: str, callback: Callable[[str, bool], None]) -> None:
         put = self._zenoh.SampleKind.PUT
-
-        def on_sample(sample: Any) -> None:
-            try:
-                callback(str(sample.key_expr), sample.kind == put)
-            except Exception:
-                self.decode_errors += 1
-
-        self._keep(self._session.liveliness().declare_subscriber(key, on_sample, history=True))
+        ring: Any = self._zenoh.handlers.RingChannel(1024)
+        sub = self._keep(self._session.liveliness().declare_subscriber(key, ring, history=True))
+        self._drain(
+            sub, lambda sample, _rx: callback(str(sample.key_expr), sample.kind == put), key
+        )
 
     def close(self) -> None:
         """Undeclare everything, then close the session. Idempotent, never raises."""

@@ -126,6 +126,8 @@ class EgmDriverConfig:
         return StreamerConfig(
             cycle_s=self.cycle_s,
             stale_after_s=max(self.stale_after_s, self.cycle_s),
+            # A fresh target is advanced along its feed-forward for as long as it counts fresh.
+            extrapolate_s=max(self.stale_after_s, self.cycle_s),
             ramp_s=self.ramp_s,
             speed_feedforward=self.speed_feedforward,
             guard_slack=self.guard_slack,

@@ -124,6 +124,9 @@ def _poll(child: Any) -> int | None:
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
+    # Zenoh's threads run the bus callbacks (recorder, service) under the interpreter lock:
+    # hand it over within 0.5 ms so that they never hold up the cell's messages for long.
+    sys.setswitchinterval(0.0005)
     try:
         cfg = load_cell(args.config)
     except ConfigError as exc:

@@ -73,6 +73,7 @@ def test_bench_is_registered_and_its_in_process_part_runs():
     from bench.mavlink import baselines
 
     args = build_parser().parse_args(["bench", "mavlink", "--json", "--rate", "250"])
-    assert args.rate == 250.0
+    # The benchmark's own options are parsed when it runs (its module is imported then).
+    assert args.bench_name == "mavlink" and args.bench_args == ["--json", "--rate", "250"]
     out = baselines(200)
     assert out["framer_msgs_per_s"] > 0 and out["session_vs_pymavlink_ratio"] > 0
