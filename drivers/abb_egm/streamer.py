@@ -118,6 +118,9 @@ class StreamerConfig:
             raise ConfigError("extrapolate_s must be within [0, stale_after_s]")
 
 
+_DELAY_DRIFT_NS = 2_000  # per target: the minimum-delay tracker rises 0.5 ms/s at 250 Hz
+
+
 def smoothstep(tau: float) -> float:
     if tau <= 0.0:
         return 0.0
@@ -148,6 +151,7 @@ class _Streamer(ABC):
         self._out_rate: Vector = ()
         self._pursuit_v: Vector = ()
         self._pursuit_t0 = -1
+        self._delay_ns: int | None = None
         # Counters for health and tests.
         self.refused = 0
         self.guard_trips = 0
@@ -313,6 +317,13 @@ class _Streamer(ABC):
             return
         self._refusal = ""
         self._current = self._canonical(target)
+        # The smallest delivery delay seen (arrival − stamp, incl. any clock offset between
+        # the loop's host and ours), rising slowly so that it follows a drifting offset.
+        delay = target.rx_ns - target.stamp_ns
+        if self._delay_ns is None or delay < self._delay_ns:
+            self._delay_ns = delay
+        else:
+            self._delay_ns += _DELAY_DRIFT_NS
 
     def _canonical(self, sp: Setpoint) -> Setpoint:
         """The target as it will be sent (pose mode: the quaternion's sign)."""
@@ -386,7 +397,11 @@ class _Streamer(ABC):
         """The target advanced along its feed-forward by its age (≤ ``extrapolate_s``)."""
         if not self.config.speed_feedforward or cur.xd is None or self.config.extrapolate_s <= 0:
             return cur.x
-        age = min(max((now_ns - cur.rx_ns) * 1e-9, 0.0), self.config.extrapolate_s)
+        # Age from the target's own stamp (the instant it is for) plus the smallest delay:
+        # a target that arrived late is advanced by its true age, so a burst of late
+        # targets after a delivery hiccup does not make the command jump.
+        valid_ns = cur.rx_ns if self._delay_ns is None else cur.stamp_ns + self._delay_ns
+        age = min(max((now_ns - min(valid_ns, cur.rx_ns)) * 1e-9, 0.0), self.config.extrapolate_s)
         return cur.x if age <= 0.0 else self._advance(cur.x, cur.xd, age)
 
     def _pursue(

@@ -352,3 +352,33 @@ def test_property_the_quick_path_decides_exactly_as_step(events):
         full = b.step(t, MEASURED, checked_b, enabled)
         assert fast == full
         assert a.phase is b.phase
+
+
+def test_targets_delivered_in_bursts_still_give_a_smooth_command():
+    # The loop stamps each target with the instant it is for; delivery adds 0–15 ms of
+    # jitter (a late batch arrives at once). The command follows the stamps, not arrivals.
+    import random
+
+    rng = random.Random(3)
+    s = streamer()
+    v = 0.2
+    delays = [rng.choice((0, 0, 0, 3, 15)) * MS for _ in range(600)]
+    targets = [
+        Setpoint(
+            tuple(m + v * 0.004 * k for m in MEASURED),
+            (v,) * 7,
+            k * CYCLE,  # stamp
+            k * CYCLE + delays[k],  # arrival
+            k,
+        )
+        for k in range(600)
+    ]
+    cmds = []
+    for i in range(100, 560):  # the robot's cycles (start streaming after the ramp)
+        now = i * CYCLE + CYCLE // 2
+        arrived = [t for t in targets if t.rx_ns <= now]
+        cmds.append(s.step(now, MEASURED, arrived[-1], True))
+    streamed = [c for c in cmds if c.phase is Phase.STREAM]
+    assert len(streamed) > 300 and s.guard_trips == 0
+    steps = [b.x[0] - a.x[0] for a, b in itertools.pairwise(streamed)]
+    assert max(abs(d - v * 0.004) for d in steps[50:]) < 0.25 * v * 0.004
