@@ -23,7 +23,11 @@ from hilmsg.stewart import StewartFeedback, StewartLegTarget, StewartState
 
 class PerfectCell:
     def __init__(self, cfg: CellConfig | None = None, clock: Callable[[], int] | None = None):
-        self.cfg = cfg or load_cell()
+        # Perfect devices carry no sensors: the flight runs on ideal knowledge.
+        base = cfg or load_cell()
+        self.cfg = base.model_copy(
+            update={"loop": base.loop.model_copy(update={"ideal_sensors": True})}
+        )
         self.geom: CellGeometry = build_geometry(self.cfg)
         self.keys = Keys(self.cfg.cell.name)
         self.bus = InMemoryBus()

@@ -164,12 +164,20 @@ class FlightComputer:
         deck_report: DeckReport | None = None,
         attitude: Sequence[AttitudeSample] = (),
         contact: bool = False,
+        airframe: tuple[Vec3, Vec3] | None = None,
     ) -> FlightComputerOutput:
         """One control cycle at ``t_s`` (gateway clock, s; the samples' ``stamp_ns`` · 1e-9).
 
         Each sequence holds the samples that arrived since the previous call,
         oldest first. ``contact`` is the touchdown sensor (landing-gear switch,
         or the cell's contact detection).
+
+        ``airframe`` (Euler angles, body rates) is the hardware-in-the-loop case:
+        the sensors ride a robot that reproduces the simulated airframe with its
+        own lag (10–50 ms). The airframe's attitude is then known exactly, and the
+        inner attitude loop is closed on it: closed through the robot's lag it
+        loses ~30° of phase at its bandwidth and oscillates. Position and velocity
+        (the navigation, relative to the deck) stay on the sensors' estimates.
         """
         c = self.config
         eskf = self.eskf
@@ -227,11 +235,11 @@ class FlightComputer:
             self.deck.invalidate()  # lost: re-acquire through the gate
             self._acq.times.clear()
         # 4. Control on the estimate.
-        phi, theta, _psi = nav.euler
-        wp, wq, wr = nav.omega_B
+        euler, (wp, wq, wr) = (nav.euler, nav.omega_B) if airframe is None else airframe
+        phi, theta, _psi = euler
         w1, w2, w3, w4 = self._last_cmd
         meas = Measured(
-            nav.p_W, nav.v_W, nav.euler, euler_rates(phi, theta, wp, wq, wr), -w1 + w2 - w3 + w4
+            nav.p_W, nav.v_W, euler, euler_rates(phi, theta, wp, wq, wr), -w1 + w2 - w3 + w4
         )
         ctrl_ref = self._limit(ref, nav.p_W)
         self._cstate, out = self.law.step(meas, ctrl_ref, self._cstate, c.control_period_s)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Any
 
 from drivers.abb_egm.limits import JointLimits
 from drivers.mavlink.codec import FrameContext
@@ -14,6 +15,7 @@ from sim_backends.abb_robot.emulator import RobotEmulatorConfig
 from sim_backends.abb_robot.model import MotionParams
 from sim_backends.cell.emulator import CellEmulatorConfig
 from sim_backends.flight_controller.emulator import FcEmulatorConfig
+from sim_backends.flight_controller.models import BaroParams, CameraParams, GpsParams, ImuParams
 from sim_backends.stewart.emulator import EmulatorConfig
 
 
@@ -28,6 +30,44 @@ def udp_port_of(connection: str) -> int:
             f"MAVLink connection {connection!r}: the emulated FC needs the driver on udpin:"
         )
     return int(port)
+
+
+def cell_sensor_params(k: float) -> dict[str, Any]:
+    """The emulated sensor head's noise at the cell's scale ``k`` (cell length per world
+    length), so that mapped back to the world it is the world-scale sensor's.
+
+    Lengths scale by k (GPS and baro errors, the accelerometer's noise and bias, which the
+    loop divides by k); the camera's range-squared noise σ = c·r² becomes c/k in the
+    cell's metres, its ranges and marker scale by k; angles and rates do not change.
+    """
+    imu, gps, baro, cam = ImuParams(), GpsParams(), BaroParams(), CameraParams()
+    return {
+        "imu": replace(
+            imu,
+            accel_noise_density=imu.accel_noise_density * k,
+            accel_bias_sigma_mps2=imu.accel_bias_sigma_mps2 * k,
+            accel_bias_walk=imu.accel_bias_walk * k,
+        ),
+        "gps": replace(
+            gps,
+            sigma_h_m=gps.sigma_h_m * k,
+            sigma_v_m=gps.sigma_v_m * k,
+            sigma_vel_mps=gps.sigma_vel_mps * k,
+        ),
+        "baro": replace(
+            baro,
+            noise_sigma_m=baro.noise_sigma_m * k,
+            bias_sigma_m=baro.bias_sigma_m * k,
+            bias_walk_m=baro.bias_walk_m * k,
+        ),
+        "camera": replace(
+            cam,
+            range_noise_at_1m_m=cam.range_noise_at_1m_m / k,
+            min_range_m=cam.min_range_m * k,
+            max_range_m=cam.max_range_m * k,
+            marker_size_m=cam.marker_size_m * k,
+        ),
+    }
 
 
 def cell_emulator_config(cfg: CellConfig, geom: CellGeometry, seed: int = 0) -> CellEmulatorConfig:
@@ -63,9 +103,11 @@ def cell_emulator_config(cfg: CellConfig, geom: CellGeometry, seed: int = 0) -> 
         rerun_after_s=1.0,
     )
     stewart = EmulatorConfig(host=cfg.stewart.controller_host, port=cfg.stewart.controller_port)
+    k = cfg.mapping.scale
     fc = FcEmulatorConfig(
         connection=f"udpout:127.0.0.1:{udp_port_of(cfg.mavlink.connection)}",
         seed=seed,
         frame=FrameContext(),
+        **cell_sensor_params(k),
     )
     return CellEmulatorConfig(robot=robot, stewart=stewart, fc=fc, X_CP=geom.mapping.X_CP)

@@ -58,12 +58,15 @@ from controller.closed_loop import simulate
 from controller.params import PAPER_VEHICLE
 from controller.planner import Quintic1D, RelativeApproach
 from controller.robot.ik import IkState, RealTimeIk
-from controller.scenario import BUILTIN, FlightScenario
+from controller.scenario import FlightScenario
+from controller.scenario_spec import ScenarioSpec, flight_scenario
 from controller.stewart_kinematics import check_pose, leg_lengths, rotation_from_rpy
 from controller.vehicle import Idx, VehicleModel, euler_rates
 from gateway.cell import CellGeometry
 from gateway.config import CellConfig
+from gateway.estimated_flight import EstimatedFlight
 from gateway.rt import CycleStats
+from gateway.sensor_mapping import SensorMapper
 from hilmsg.bus import Bus
 from hilmsg.command import CommandKind, MissionCommand
 from hilmsg.errors import ConfigError
@@ -71,12 +74,21 @@ from hilmsg.keys import Keys
 from hilmsg.loop import LoopState, LoopStatus
 from hilmsg.mission import MissionEvent, Phase
 from hilmsg.robot import RobotFeedback, RobotJointTarget, Verdict
+from hilmsg.sensors import AttitudeSample, BaroSample, GpsFix, ImuSample, LandingTargetFix
 from hilmsg.stewart import StewartCommand, StewartFeedback, StewartLegTarget
 
 log = logging.getLogger("hilgw.loop")
 
 Vec3 = tuple[float, float, float]
 ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+_SENSOR_TYPES: dict[str, type[Any]] = {
+    "imu": ImuSample,
+    "gps": GpsFix,
+    "baro": BaroSample,
+    "attitude": AttitudeSample,
+    "landing_target": LandingTargetFix,
+}
+_NO_SAMPLES: dict[str, list[Any]] = {name: [] for name in _SENSOR_TYPES}
 
 
 class Mode(Enum):
@@ -96,9 +108,15 @@ def pose(p: Vec3 | np.ndarray, rpy: Vec3 | np.ndarray) -> np.ndarray:
 
 @dataclass
 class PreparedScenario:
-    """A selected scenario with its nominal run and the verdict of the reachability check."""
+    """A selected scenario with its nominal run and the verdict of the reachability check.
 
+    ``spec`` is what the operator selected (with overrides); ``scenario`` its resolved
+    ideal-knowledge form (start, deck motion, wind) for seed 0.
+    """
+
+    spec: ScenarioSpec
     scenario: FlightScenario
+    ideal: bool = False
     check_text: str = "checking"  # "" when reachable
     q_start: np.ndarray | None = None  # robot coordinates [track?, A1..A6] at t = 0
     lengths_start: np.ndarray | None = None
@@ -106,10 +124,19 @@ class PreparedScenario:
 
 
 def nominal_poses(
-    scenario: FlightScenario, dt_s: float
+    scenario: FlightScenario, dt_s: float, spec: ScenarioSpec | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(t, X_WB, X_WD) of the scenario flown on simulated time with ideal devices."""
-    trace = simulate(scenario)
+    """(t, X_WB, X_WD) of the scenario flown on simulated time with ideal devices; with a
+    ``spec``, the whole loop on simulated sensors (what the estimated flight will fly)."""
+    if spec is None:
+        trace = simulate(scenario)
+    else:
+        from controller.flight_sim import fly
+
+        run = fly(spec, seed=0)
+        if run.trace is None:
+            raise ConfigError(f"scenario {spec.name}: the nominal run recorded no trace")
+        trace = run.trace
     step = max(1, round(dt_s / 0.004))
     d = trace.data[::step]
     t = d[:, 0]
@@ -132,7 +159,7 @@ def _check_worker_init() -> None:
 
 
 def check_job(
-    cfg_json: str, scenario: FlightScenario
+    cfg_json: str, scenario: FlightScenario, spec: ScenarioSpec | None = None
 ) -> tuple[str, np.ndarray | None, np.ndarray | None]:
     """The reachability check of one scenario (run in a worker process, off the GIL of the
     loop): ("" or where and why it fails, robot start coordinates, platform start lengths)."""
@@ -141,7 +168,7 @@ def check_job(
     geom = _GEOMETRY_CACHE.get(cfg_json)
     if geom is None:
         geom = _GEOMETRY_CACHE[cfg_json] = build_geometry(CellConfig.model_validate_json(cfg_json))
-    t, XB, XD = nominal_poses(scenario, 0.02)
+    t, XB, XD = nominal_poses(scenario, 0.02, spec)
     check = check_scenario(
         geom.mapping, geom.new_ik(), geom.platform, t, XB, XD, geom.allocation, strict=False
     )
@@ -294,7 +321,7 @@ class CellLoop:
         cfg: CellConfig,
         geom: CellGeometry,
         bus: Bus,
-        scenarios: Callable[[str], FlightScenario] | None = None,
+        scenarios: Callable[[str], ScenarioSpec] | None = None,
         clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.cfg = cfg
@@ -302,7 +329,8 @@ class CellLoop:
         self.bus = bus
         self.keys = Keys(cfg.cell.name)
         self.clock_ns = clock_ns
-        self.scenarios = scenarios or _builtin_scenario
+        self.scenarios = scenarios or _load_scenario
+        self.mapper = SensorMapper(geom.mapping)
         self.dt = geom.dt_s
         self.ik: RealTimeIk = geom.new_ik()
         self.check_pool: Executor | None = None  # set by run_loop: checks in another process
@@ -312,6 +340,14 @@ class CellLoop:
         self.stewart_fb = bus.latest(k.stewart_feedback, StewartFeedback)
         self._commands: deque[MissionCommand] = deque(maxlen=64)
         bus.subscribe(k.mission_command, MissionCommand, lambda m, _t: self._commands.append(m))
+        # Sensor samples since the last cycle (the drivers publish them in the cell frame).
+        self._sensors: dict[str, deque[Any]] = {}
+        for name, cls in _SENSOR_TYPES.items():
+            q: deque[Any] = deque(maxlen=512)
+            self._sensors[name] = q
+            bus.subscribe(k.sensor(name), cls, _appender(q))
+        self._p_est: Vec3 = (0.0, 0.0, 0.0)
+        self._p_deck_est: Vec3 = (0.0, 0.0, 0.0)
         self._robot_pub = bus.publisher(k.robot_joint_targets, RobotJointTarget)
         self._stewart_pub = bus.publisher(k.stewart_leg_targets, StewartLegTarget)
         self._state_pub = bus.publisher(k.loop_state, LoopState)
@@ -324,7 +360,7 @@ class CellLoop:
         self.armed = False
         self.detail = "disarmed"
         self.prepared: PreparedScenario | None = None
-        self.flight: IdealFlight | None = None
+        self.flight: IdealFlight | EstimatedFlight | None = None
         self.t_s = 0.0
         self.ik_state: IkState | None = None
         self.command_seq = 0
@@ -363,17 +399,20 @@ class CellLoop:
         process when there is one, so that it never takes the cycle's interpreter lock)."""
         if self.armed:
             raise ConfigError("scenario selection refused: the cell is armed (abort or reset)")
-        scenario = self.scenarios(name)
+        spec = self.scenarios(name)
         if overrides:
-            scenario = _apply_overrides(scenario, overrides)
-        prepared = PreparedScenario(scenario)
+            spec = _with_overrides(spec, overrides)
+        ideal = self.cfg.loop.ideal_sensors
+        prepared = PreparedScenario(spec, flight_scenario(spec), ideal)
         self.prepared = prepared
         if self.check_pool is None:
             threading.Thread(
                 target=self._check, args=(prepared,), name="scenario-check", daemon=True
             ).start()
             return
-        future = self.check_pool.submit(check_job, self.cfg.model_dump_json(), scenario)
+        future = self.check_pool.submit(
+            check_job, self.cfg.model_dump_json(), prepared.scenario, None if ideal else spec
+        )
         future.add_done_callback(lambda f: self._checked(prepared, f))
 
     def _checked(self, prepared: PreparedScenario, future: Future[Any]) -> None:
@@ -388,7 +427,11 @@ class CellLoop:
 
     def _check(self, prepared: PreparedScenario) -> None:
         try:
-            text, q_start, lengths = check_job(self.cfg.model_dump_json(), prepared.scenario)
+            text, q_start, lengths = check_job(
+                self.cfg.model_dump_json(),
+                prepared.scenario,
+                None if prepared.ideal else prepared.spec,
+            )
             prepared.q_start, prepared.lengths_start, prepared.check_text = q_start, lengths, text
         except Exception as exc:  # a check that crashes is a failed check, said why
             log.exception("scenario check failed")
@@ -494,6 +537,21 @@ class CellLoop:
 
     # ------------------------------------------------------------------ the cycle
 
+    def _drain(self, name: str) -> list[Any]:
+        q = self._sensors[name]
+        out = []
+        while q:
+            out.append(q.popleft())
+        return out
+
+    def _head_attitude(self) -> np.ndarray:
+        """R_CH of the sensor head now, from the robot's measured joints (forward kinematics)."""
+        fb = self.robot_fb.message
+        if fb is None:
+            return np.asarray(self.geom.robot_config.X_CR)[:3, :3]
+        X_RH = self.ik.robot.fk_head(self._measured_q(fb))
+        return np.asarray(self.geom.robot_config.X_CR @ X_RH)[:3, :3]
+
     def _measured_q(self, fb: RobotFeedback) -> np.ndarray:
         arm = np.array(fb.q_rad)
         if self.geom.robot_config.track is not None:
@@ -554,19 +612,50 @@ class CellLoop:
         assert q0 is not None
         cfg = self.ik.robot.config
         self.ik_state = self.ik.initial_state(np.clip(q0, cfg.lower, cfg.upper))
-        self.flight = IdealFlight(sc, self.dt / self._time_scale, self.cfg.loop.physics_substeps)
+        substeps = self.cfg.loop.physics_substeps
+        dt_world = self.dt / self._time_scale
+        if self.prepared.ideal:
+            self.flight = IdealFlight(sc, dt_world, substeps)
+            first = Phase.APPROACH
+        else:
+            self.flight = EstimatedFlight(self.prepared.spec, self.mapper, dt_world, substeps)
+            first = Phase.SEARCH
+            for q in self._sensors.values():
+                q.clear()  # only what is measured from now on
         self.t_s = 0.0
         self.mode = Mode.FLYING
-        self.detail = f"flying '{sc.name}'"
-        self.event(Phase.APPROACH, "at the start pose: scenario clock started")
+        how = "ideal knowledge" if self.prepared.ideal else "the cell's sensors"
+        self.detail = f"flying '{sc.name}' on {how}"
+        self.event(first, f"at the start pose: scenario clock started ({how})")
 
     def _cycle_flying(self, steps: int) -> None:
         flight, sc = self.flight, self.prepared
         assert flight is not None and sc is not None and self.ik_state is not None
-        for _ in range(steps):
-            for frm, to, why in flight.step(self.t_s):
-                self.event(to, why, frm)
-            self.t_s += self.dt / self._time_scale
+        if isinstance(flight, EstimatedFlight):
+            samples = {name: self._drain(name) for name in self._sensors}
+            R_CH = self._head_attitude()
+            for i in range(steps):
+                batch = samples if i == 0 else _NO_SAMPLES
+                for ev in flight.step(
+                    self.t_s,
+                    self._stamp_ns - (steps - 1 - i) * round(self.dt * 1e9),
+                    R_CH,
+                    batch["imu"],
+                    batch["gps"],
+                    batch["baro"],
+                    batch["attitude"],
+                    batch["landing_target"],
+                ):
+                    if ev.to_phase != ev.from_phase:
+                        self.event(ev.to_phase, ev.reason, ev.from_phase)
+                self.t_s += self.dt / self._time_scale
+            self._p_est = flight.p_est
+            self._p_deck_est = flight.p_deck_est
+        else:
+            for _ in range(steps):
+                for frm, to, why in flight.step(self.t_s):
+                    self.event(to, why, frm)
+                self.t_s += self.dt / self._time_scale
         x = flight.x
         X_WB = pose(x[0:3], x[6:9])
         d = sc.scenario.deck.state(self.t_s)
@@ -599,7 +688,12 @@ class CellLoop:
         self._send_stewart(lengths, speeds, StewartCommand.ENGAGE)
         if self.stats.consecutive_misses >= self.cfg.loop.overrun_abort:
             self.abort(f"{self.stats.consecutive_misses} consecutive missed deadlines")
-        elif self.t_s >= sc.scenario.duration_s:
+        elif isinstance(flight, EstimatedFlight) and flight.done:
+            self.mode = Mode.DONE
+            self.armed = False
+            self.detail = f"'{sc.scenario.name}' complete: {flight.done}"
+            self.event(Phase.HOLD, f"scenario complete after {self.t_s:.1f} s: {flight.done}")
+        elif not isinstance(flight, EstimatedFlight) and self.t_s >= sc.scenario.duration_s:
             self.mode = Mode.DONE
             self.armed = False
             self.detail = f"'{sc.scenario.name}' complete"
@@ -684,10 +778,10 @@ class CellLoop:
                 p,
                 v,
                 rpy,
-                p,
+                self._p_est if isinstance(fl, EstimatedFlight) else p,
                 p_ref,
                 self._p_deck,
-                self._p_deck,
+                self._p_deck_est if isinstance(fl, EstimatedFlight) else self._p_deck,
                 rotors,
                 u,
                 comp,
@@ -725,28 +819,24 @@ class CellLoop:
         )
 
 
-def _builtin_scenario(name: str) -> FlightScenario:
-    try:
-        return BUILTIN[name]
-    except KeyError:
-        raise ConfigError(
-            f"unknown scenario {name!r}; known: {', '.join(sorted(BUILTIN))}"
-        ) from None
+def _appender(q: deque[Any]) -> Callable[[Any, int], None]:
+    def append(m: Any, _rx_ns: int) -> None:
+        q.append(m)
+
+    return append
 
 
-def _apply_overrides(scenario: FlightScenario, overrides: dict[str, object]) -> FlightScenario:
-    import dataclasses
+def _load_scenario(name: str) -> ScenarioSpec:
+    """A built-in scenario by name, or a scenario file (TOML) by path."""
+    from controller.scenario_spec import load_scenario
 
-    allowed = {"approach_duration_s", "duration_s", "contact_offset_m"}
-    bad = sorted(set(overrides) - allowed)
-    if bad:
-        raise ConfigError(f"unknown scenario override(s) {bad}; allowed: {sorted(allowed)}")
-    values = {}
-    for k, v in overrides.items():
-        if not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-            raise ConfigError(f"override {k} must be a finite number")
-        values[k] = float(v)
-    return dataclasses.replace(scenario, **values)  # type: ignore[arg-type]
+    return load_scenario(name)
+
+
+def _with_overrides(spec: ScenarioSpec, overrides: dict[str, object]) -> ScenarioSpec:
+    from controller.scenario_spec import with_overrides
+
+    return with_overrides(spec, dict(overrides))
 
 
 def run_loop(cfg: CellConfig, geom: CellGeometry, bus: Bus, stop: threading.Event) -> CycleStats:

@@ -158,6 +158,7 @@ class ZenohBus:
         self.config = cfg
         self._session: Any = zenoh.open(zenoh_config(cfg))
         self._owned: list[Any] = []
+        self._threads: list[threading.Thread] = []
         self._lock = threading.Lock()
         self._closed = False
         self.decode_errors = 0
@@ -199,7 +200,10 @@ class ZenohBus:
                 except Exception:  # a consumer's bug must not end the subscription
                     self.decode_errors += 1
 
-        threading.Thread(target=run, name=f"bus {name}", daemon=True).start()
+        thread = threading.Thread(target=run, name=f"bus {name}", daemon=True)
+        thread.start()
+        with self._lock:
+            self._threads.append(thread)
 
     def _declare(self, key: str, capacity: int, handle: Callable[[Any, int], None]) -> None:
         ring: Any = self._zenoh.handlers.RingChannel(capacity)
@@ -257,6 +261,13 @@ class ZenohBus:
         for obj in reversed(owned):
             with contextlib.suppress(Exception):
                 obj.undeclare()
+        # The drain threads see their channels close and return: wait for them, so that
+        # none is still inside Zenoh when the interpreter finalises (that aborts the process).
+        with self._lock:
+            threads, self._threads = self._threads, []
+        for thread in threads:
+            if thread is not threading.current_thread():
+                thread.join(timeout=2.0)
         with contextlib.suppress(Exception):
             self._session.close()
 

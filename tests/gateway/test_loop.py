@@ -95,7 +95,7 @@ def test_unknown_scenario_and_bad_overrides_are_refused():
     assert "unknown scenario" in cell.loop.last_refusal
     cell.command(CommandKind.SELECT_SCENARIO, "paper", '{"duration_s": "x"}')
     cell.step(1)
-    assert "finite number" in cell.loop.last_refusal
+    assert "duration_s" in cell.loop.last_refusal and "valid number" in cell.loop.last_refusal
     cell.command(CommandKind.SELECT_SCENARIO, "paper", "[1]")
     cell.step(2)
     assert "JSON object" in cell.loop.last_refusal

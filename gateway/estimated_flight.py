@@ -1,0 +1,170 @@
+"""The loop's flight stage on real sensors: the flight computer flies the simulated vehicle
+from the sensor head's measurements (MAVLink) mapped back to the world.
+
+Each cycle::
+
+    samples since the last cycle (cell frame, gateway clock)
+      → SensorMapper (cell → W, the cell's scale) → FlightComputer.step
+      → rotor command → vehicle model (RK4, 1 kHz) → X_WB for the robot
+
+The inner attitude loop is closed on the simulated airframe's own attitude
+(``FlightComputer.step(airframe=...)``): the robot reproduces it with 10–50 ms
+of lag, which would destabilise that loop; navigation (position, velocity,
+the deck) runs on the sensors.
+
+The deck the flight computer is told about comes from the scenario (the ship's
+own position report: its mean motion with the report's noise, at the report's
+rate); the deck it *sees* is the platform, through the camera on the head.
+Contact is the simulated vehicle's own: its gear reaching the scenario deck's
+surface over the pad (the cell's contact detection). The run ends ``follow_s``
+after touchdown, 3 s into HOLD, or at the scenario's ``duration_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+
+from controller.flight_computer import FlightComputer
+from controller.flight_sim import flight_computer_config
+from controller.params import PAPER_VEHICLE, WingParams
+from controller.scenario_spec import ScenarioSpec, realize
+from controller.sensor_models import Noise, deck_report_measure
+from controller.so3 import mat_from_euler
+from controller.vehicle import Idx, VehicleModel
+from gateway.sensor_mapping import SensorMapper
+from hilmsg.mission import DeckReport, MissionEvent, Phase
+from hilmsg.sensors import AttitudeSample, BaroSample, GpsFix, ImuSample, LandingTargetFix
+
+Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+
+
+class EstimatedFlight:
+    """One run of a scenario on the cell's sensors (see the module doc). Not thread-safe:
+    the loop's cycle owns it."""
+
+    def __init__(
+        self,
+        spec: ScenarioSpec,
+        mapper: SensorMapper,
+        dt_s: float,
+        substeps: int,
+        seed: int = 0,
+    ) -> None:
+        real = realize(spec, seed)
+        self.spec = spec
+        self.real = real
+        self.mapper = mapper
+        vehicle = PAPER_VEHICLE if spec.wing else replace(PAPER_VEHICLE, wing=WingParams(False))
+        self.fc = FlightComputer(flight_computer_config(real), vehicle)
+        self.model = VehicleModel.from_params(vehicle, motor_dynamics=spec.motor_dynamics)
+        self.deck = real.deck
+        self.dt = dt_s
+        self.h = dt_s / substeps
+        self.substeps = substeps
+        flight = real.flight
+        self.x = self.model.hover_state(flight.start_p_W, flight.start_yaw_rad)
+        self.w_cmd = np.array(self.fc.hover_command)
+        self.wind = np.zeros(3)
+        self.phase = Phase.IDLE
+        self.p_ref: Vec3 = flight.start_p_W
+        self.p_est: Vec3 = flight.start_p_W
+        self.p_deck_est: Vec3 = (0.0, 0.0, 0.0)
+        self.u: Vec4 = (0.0, 0.0, 0.0, 0.0)
+        self.touchdown_t: float | None = None
+        self.hold_since: float | None = None
+        self.contact = False
+        self.done = ""
+        self._noise = Noise(np.random.default_rng(seed + 7))
+        self._rep_err: Vec3 | None = None
+        self._next_report = 0.0
+        self._rep_seq = 0
+
+    def _report(self, t: float, now_ns: int) -> DeckReport | None:
+        rep = self.spec.report
+        if t + 1e-9 < self._next_report:
+            return None
+        self._next_report += 1.0 / rep.rate_hz
+        mp = self.deck.mean(t)
+        self._rep_err, p, v = deck_report_measure(rep, self._rep_err, mp[0], mp[1], self._noise)
+        self._rep_seq += 1
+        return DeckReport(
+            now_ns, self._rep_seq, p, v, rep.sigma_p_m, rep.sigma_z_m, rep.sigma_v_mps
+        )
+
+    def step(
+        self,
+        t: float,
+        now_ns: int,
+        R_CH: np.ndarray,
+        imu: Sequence[ImuSample],
+        gps: Sequence[GpsFix],
+        baro: Sequence[BaroSample],
+        attitude: Sequence[AttitudeSample],
+        landing: Sequence[LandingTargetFix],
+    ) -> list[MissionEvent]:
+        """One period from scenario time ``t`` (s); ``now_ns`` the gateway clock. Returns the
+        flight computer's events. Samples are in the cell frame, as the drivers publish them."""
+        m = self.mapper
+        x = self.x
+        airframe = (
+            (float(x[Idx.PHI]), float(x[Idx.THETA]), float(x[Idx.PSI])),
+            (float(x[Idx.P]), float(x[Idx.Q]), float(x[Idx.R])),
+        )
+        out = self.fc.step(
+            now_ns * 1e-9,
+            [m.imu(s, R_CH) for s in imu],
+            [m.gps(s) for s in gps],
+            [m.baro(s) for s in baro],
+            [m.landing(s) for s in landing],
+            self._report(t, now_ns),
+            [m.attitude(s) for s in attitude],
+            self.contact,
+            airframe,
+        )
+        self.phase = out.phase
+        self.u = out.u
+        self.p_ref = out.reference.p
+        if out.nav is not None:
+            self.p_est = out.nav.p_W
+        if out.deck.valid:
+            (mp, _mv, _ma), (hp, _hv, _ha) = out.deck.mean, out.deck.oscillation
+            self.p_deck_est = (mp[0] + hp[0], mp[1] + hp[1], mp[2] + hp[2])
+        self.w_cmd[:] = out.rotor_cmd
+        wind = self.real.flight.wind
+        if not wind.calm:
+            self.wind[:] = wind.at(t)
+        self.model.advance_in_place(self.x, self.w_cmd, self.wind, self.h, self.substeps)
+        t_next = t + self.dt
+        if not self.contact and self._touching(t_next):
+            self.contact = True
+            self.touchdown_t = t_next
+        if self.touchdown_t is not None and t_next >= self.touchdown_t + self.spec.follow_s:
+            self.done = f"followed the deck for {self.spec.follow_s:.0f} s after touchdown"
+        if self.phase == Phase.HOLD:
+            self.hold_since = t_next if self.hold_since is None else self.hold_since
+            if t_next - self.hold_since >= 3.0:
+                self.done = "holding (the mission ended without a landing)"
+        else:
+            self.hold_since = None
+        if t_next >= self.spec.duration_s:
+            self.done = f"the scenario's {self.spec.duration_s:.0f} s are over"
+        if not math.isfinite(float(self.x[0])):
+            self.done = "the vehicle model diverged"
+        return list(out.events)
+
+    def _touching(self, t: float) -> bool:
+        """The gear at or below the deck's surface plane, over the pad."""
+        d = self.deck.state(t)
+        R_WD = mat_from_euler(d.rpy[0], d.rpy[1], d.rpy[2])
+        n = (R_WD[2], R_WD[5], R_WD[8])
+        x = self.x
+        dx, dy = float(x[0] - d.p[0]), float(x[1] - d.p[1])
+        z_surface = float(d.p[2]) - (n[0] * dx + n[1] * dy) / n[2]
+        if float(x[Idx.PZ]) - self.spec.mission.gear_height_m > z_surface:
+            return False
+        return max(abs(dx), abs(dy)) <= self.spec.deck.size_m
