@@ -6,8 +6,17 @@ process's own scheduler (:class:`gateway.rt.Periodic`), flying the paper
 scenario over and over against perfect in-process devices (so only the loop
 is measured). Phase 1 runs on an idle machine, phase 2 with one core held
 busy by another process. Keys without a prefix are phase 1; ``loaded_…``
-phase 2; ``end_to_end_ms_p99`` is measured through the real processes by
-``hilgw bench e2e`` when the sensor path is wired (null until then).
+phase 2.
+
+``end_to_end_ms_*`` is measured through the real processes: the emulated cell,
+the drivers and the loop fly the paper's scenario (``hilgw run --fly paper``),
+and from the run's recording, for every IMU sample of the flight: from its arrival on
+the MAVLink driver's socket (``rx_ns``) to the EGM reply that carries the target
+of the first loop cycle after it (the first robot datagram the EGM driver
+receives after that cycle's target is out, plus that datagram's reply time).
+All stamps are the host's CLOCK_MONOTONIC, taken by the processes themselves.
+(The latency a sample *would* see; with ``ideal_sensors`` the flight does not
+use it, which does not change the path's timing.)
 """
 
 from __future__ import annotations
@@ -28,11 +37,72 @@ from hilmsg.command import CommandKind
 DESCRIPTION = "loop lateness/missed deadlines at 250 Hz, idle and with one core loaded"
 
 
+def _end_to_end(timeout_s: float = 240.0) -> dict[str, Any]:
+    import tempfile
+    from pathlib import Path
+
+    from gateway.cell_files import emulated_cell_file
+    from gateway.recorder import read_recording
+
+    with tempfile.TemporaryDirectory(prefix="hilgw-bench-") as tmp:
+        cell = emulated_cell_file(Path(tmp), cell="bench")
+        cmd = [sys.executable, "-m", "gateway.cli", "run", "--config", str(cell), "--fly",
+               "paper", "--exit", "--timeout", str(timeout_s)]  # fmt: skip
+        proc = subprocess.run(
+            cmd, capture_output=True, text=True, timeout=timeout_s + 60, check=False
+        )
+        recordings = sorted(Path(tmp, "runs").glob("*paper*/recording.mcap"))
+        if proc.returncode != 0 or not recordings:
+            return {"end_to_end_error": (proc.stdout + proc.stderr)[-500:]}
+        imu_rx: list[int] = []
+        cycles: list[tuple[int, float]] = []  # (deadline, compute µs)
+        robot: list[tuple[int, float]] = []  # (datagram arrival, reply µs)
+        for m in read_recording(recordings[-1]):
+            d = m.data
+            if not isinstance(d, dict):
+                continue
+            if m.topic.endswith("sensors/imu"):
+                imu_rx.append(int(d["rx_ns"]))
+            elif m.topic.endswith("loop/state") and d.get("armed"):
+                cycles.append((int(d["stamp_ns"]), float(d["compute_us"])))
+            elif m.topic.endswith("robot/feedback"):
+                robot.append((int(d["stamp_ns"]), float(d.get("reply_us", 0.0))))
+    rx = np.sort(np.array(imu_rx, dtype=np.int64))
+    arr = np.array([r[0] for r in robot], dtype=np.int64)
+    order = np.argsort(arr)
+    arr, reply = arr[order], np.array([r[1] for r in robot])[order]
+    cycles.sort()
+    deadlines = np.array([c[0] for c in cycles], dtype=np.int64)
+    lat = []
+    for t_rx in rx:
+        k = np.searchsorted(deadlines, t_rx)  # the first cycle that begins after it arrived
+        if k >= len(cycles):
+            break
+        if k == 0:
+            continue
+        deadline, compute_us = cycles[k]
+        out = deadline + int(compute_us * 1e3)  # the cycle's target leaves the loop
+        j = np.searchsorted(arr, out)  # the first robot datagram after it
+        if j >= len(arr):
+            break
+        lat.append((arr[j] + reply[j] * 1e3 - t_rx) / 1e6)
+    e2e = np.array(lat)
+    return {
+        "end_to_end_samples": int(e2e.size),
+        "end_to_end_ms_median": round(float(np.median(e2e)), 3),
+        "end_to_end_ms_p99": round(float(np.percentile(e2e, 99)), 3),
+        "end_to_end_ms_max": round(float(e2e.max()), 3),
+    }
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per phase")
     parser.add_argument("--rate", type=float, default=250.0, help="loop rate, Hz")
     parser.add_argument("--realtime", action="store_true", help="SCHED_FIFO if permitted")
     parser.add_argument("--no-load", action="store_true", help="skip the loaded phase")
+    parser.add_argument(
+        "--no-e2e", action="store_true", help="skip the end-to-end run through the emulated cell"
+    )
 
 
 def _phase(duration_s: float, rate_hz: float) -> dict[str, Any]:
@@ -85,5 +155,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             burner.kill()
             burner.wait()
         out.update({f"loaded_{k}": v for k, v in loaded.items()})
-    out["end_to_end_ms_p99"] = None
+    if args.no_e2e:
+        out["end_to_end_ms_p99"] = None
+    else:
+        out.update(_end_to_end())
     return out

@@ -39,6 +39,13 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    if cfg.loop.realtime:
+        # Before the bus exists, so that Zenoh's threads inherit the policy: a callback
+        # thread holding the GIL must not be preempted by the other processes of the cell
+        # while the cycle waits for the GIL (priority inversion through the interpreter lock).
+        from gateway.rt import try_realtime
+
+        logging.info("loop scheduling: %s", try_realtime())
     bus = ZenohBus(cfg.zenoh.child_bus_config())
     try:
         stats = run_loop(cfg, geom, bus, stop)

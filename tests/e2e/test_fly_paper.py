@@ -16,7 +16,7 @@ import time
 import httpx
 import pytest
 
-from tests.e2e.cells import emulated_cell_file
+from gateway.cell_files import emulated_cell_file
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 TOKEN = "e2e-operator-token-0123456789"

@@ -1,4 +1,5 @@
-"""Cell files for end-to-end tests: the emulated cell on OS-chosen free ports."""
+"""Cell files on OS-chosen free ports: the emulated cell for tests, benchmarks and a second cell
+on one host."""
 
 from __future__ import annotations
 
