@@ -109,7 +109,9 @@ def _phase(duration_s: float, rate_hz: float) -> dict[str, Any]:
     cell = PerfectCell()
     if cell.select("paper") != "":
         raise RuntimeError("the paper scenario is not reachable in the default cell")
-    periodic = Periodic(rate_hz, spin_us=cell.cfg.loop.spin_us)
+    # Percentiles over every cycle of the phase, not a rolling window.
+    window = int(duration_s * rate_hz * 1.1) + 1024
+    periodic = Periodic(rate_hz, spin_us=cell.cfg.loop.spin_us, window=window)
     cell.loop.stats = periodic.stats
     t_end = time.perf_counter() + duration_s
     flights = [0]

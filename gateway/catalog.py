@@ -2,15 +2,16 @@
 
 The REST API and :class:`gateway.service.GatewayService` see scenarios only
 through :class:`ScenarioCatalog` (list with one-line descriptions, details of
-one, validation of operator overrides). :class:`BuiltinCatalog` adapts the
-built-in :data:`controller.scenario.BUILTIN` scenarios; when the scenario
-registry (TOML specs) lands, a second adapter over it replaces this one and
-nothing else in the gateway changes.
+one, validation of operator overrides). :class:`SpecCatalog` adapts the
+scenario registry of :mod:`controller.scenario_spec` (the TOML files in
+``controller/scenarios/``), the same registry and the same override rules the
+loop flies from, so what the REST API accepts is what the loop accepts.
 
 Overrides are a flat JSON object of field names (dotted for nested ones, e.g.
-``"deck.velocity"``) to values; the loop receives them verbatim as the JSON
-argument of the SELECT_SCENARIO command. Validation here is the gateway's
-early answer to the operator (4xx with the reason); the loop checks again.
+``"deck.velocity_W_mps"``) to values; the loop receives them verbatim as the
+JSON argument of the SELECT_SCENARIO command. Validation here is the
+gateway's early answer to the operator (4xx with the reason); the loop checks
+again (and checks the scenario's reachability in the cell).
 """
 
 from __future__ import annotations
@@ -64,87 +65,64 @@ def jsonable(value: Any) -> Any:
     return str(value)
 
 
-# Overridable fields of a FlightScenario: name → number of floats (1 = a scalar).
-_FLIGHT_OVERRIDES: dict[str, int] = {
-    "start_p_W": 3,
-    "start_yaw_rad": 1,
-    "approach_duration_s": 1,
-    "duration_s": 1,
-    "contact_offset_m": 1,
-    "sync_window_s": 1,
-    "deck.p0": 3,
-    "deck.velocity": 3,
-    "deck.yaw_rad": 1,
-}
+def _leaf_keys(data: Mapping[str, Any], prefix: str = "") -> list[str]:
+    out: list[str] = []
+    for k, v in data.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.extend(_leaf_keys(v, key + "."))
+        else:
+            out.append(key)
+    return out
 
 
-def _as_floats(key: str, value: Any, n: int) -> float | tuple[float, ...]:
-    def one(v: Any) -> float:
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ConfigError(f"override {key}: expected a number, got {v!r}")
-        f = float(v)
-        if not math.isfinite(f):
-            raise ConfigError(f"override {key}: must be finite")
-        return f
-
-    if n == 1:
-        return one(value)
-    if not isinstance(value, list | tuple) or len(value) != n:
-        raise ConfigError(f"override {key}: expected a list of {n} numbers, got {value!r}")
-    return tuple(one(v) for v in value)
+def _check_finite(key: str, value: Any) -> None:
+    """JSON as Python parses it admits NaN and Infinity: no scenario field takes them."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"override {key!r}: must be finite, got {value!r}")
+    if isinstance(value, list | tuple):
+        for v in value:
+            _check_finite(key, v)
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            _check_finite(f"{key}.{k}", v)
 
 
-class BuiltinCatalog:
-    """Adapter over :data:`controller.scenario.BUILTIN` (``FlightScenario`` dataclasses)."""
+class SpecCatalog:
+    """Adapter over the scenario registry (:func:`controller.scenario_spec.builtin_scenarios`)."""
 
     def __init__(self, scenarios: Mapping[str, Any] | None = None) -> None:
         if scenarios is None:
-            from controller.scenario import BUILTIN
+            from controller.scenario_spec import builtin_scenarios
 
-            scenarios = BUILTIN
+            scenarios = builtin_scenarios()
         self._scenarios = dict(scenarios)
 
     def list(self) -> list[ScenarioSummary]:
-        return [
-            ScenarioSummary(name, str(getattr(s, "description", "")))
-            for name, s in sorted(self._scenarios.items())
-        ]
+        return [ScenarioSummary(name, s.description) for name, s in sorted(self._scenarios.items())]
 
     def get(self, name: str) -> dict[str, Any] | None:
         s = self._scenarios.get(name)
         if s is None:
             return None
-        details = jsonable(s)
+        details = jsonable(s.model_dump())
         assert isinstance(details, dict)
-        details["overridable"] = sorted(_FLIGHT_OVERRIDES)
+        details["overridable"] = sorted(_leaf_keys(s.model_dump()))
         return details
 
     def apply(self, name: str, overrides: Mapping[str, Any]) -> Any:
         """The scenario with ``overrides`` applied (raises ``ConfigError`` with the reason)."""
+        from controller.scenario_spec import with_overrides
+
         base = self._scenarios.get(name)
         if base is None:
             known = ", ".join(sorted(self._scenarios)) or "none"
             raise ConfigError(f"unknown scenario {name!r} (known: {known})")
-        top: dict[str, Any] = {}
-        deck: dict[str, Any] = {}
         for key, value in overrides.items():
-            n = _FLIGHT_OVERRIDES.get(key)
-            if n is None:
-                allowed = ", ".join(sorted(_FLIGHT_OVERRIDES))
-                raise ConfigError(f"override {key!r} is not overridable (allowed: {allowed})")
-            v = _as_floats(key, value, n)
-            if key.startswith("deck."):
-                deck[key.removeprefix("deck.")] = v
-            else:
-                top[key] = v
-        try:
-            if deck:
-                top["deck"] = dataclasses.replace(base.deck, **deck)
-            return dataclasses.replace(base, **top)
-        except ConfigError:
-            raise
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"scenario {name!r}: {exc}") from exc
+            if not isinstance(key, str) or not key:
+                raise ConfigError(f"override key {key!r}: must be a non-empty string")
+            _check_finite(key, value)
+        return with_overrides(base, dict(overrides))
 
     def validate(self, name: str, overrides: Mapping[str, Any]) -> str:
         try:

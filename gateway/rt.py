@@ -77,13 +77,22 @@ class Periodic:
     deadline.
     """
 
-    def __init__(self, rate_hz: float, spin_us: float = 300.0, gc_off: bool = True) -> None:
+    def __init__(
+        self, rate_hz: float, spin_us: float = 300.0, gc_off: bool = True, window: int = 4096
+    ) -> None:
         if not 1.0 <= rate_hz <= 10_000.0:
             raise ValueError(f"rate {rate_hz} Hz out of range")
         self.period_ns = round(1e9 / rate_hz)
         self.spin_ns = int(spin_us * 1e3)
         self.gc_off = gc_off
-        self.stats = CycleStats(rate_hz=rate_hz)
+        # ``window``: how many recent cycles the percentiles cover (the loop publishes a
+        # rolling figure; the bench sizes it to the whole run).
+        self.stats = CycleStats(
+            rate_hz=rate_hz,
+            window=window,
+            lateness_ns=deque(maxlen=window),
+            compute_ns=deque(maxlen=window),
+        )
         self._stop = False
 
     def stop(self) -> None:

@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"hilgw run: {exc}", file=sys.stderr)
         return 2
     from gateway.api import create_app, resolve_credentials
-    from gateway.catalog import BuiltinCatalog
+    from gateway.catalog import SpecCatalog
     from gateway.recorder import Recorder
     from gateway.service import GatewayService
 
@@ -189,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
         service = GatewayService(
             bus,
             keys,
-            BuiltinCatalog(),
+            SpecCatalog(),
             required_processes=[c.alive_token for c in _specs(cfg, cell_file) if c.alive_token],
             required_devices=["robot", "stewart", "mavlink"],
             process_table=table,

@@ -6,7 +6,7 @@ import json
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from gateway.catalog import BuiltinCatalog
+from gateway.catalog import SpecCatalog
 from gateway.service import GatewayService, ProcessInfo
 from hilmsg.bus import InMemoryBus
 from hilmsg.command import CommandKind, MissionCommand
@@ -102,7 +102,7 @@ def loop_state(seq: int, phase: Phase = Phase.APPROACH, t: float = 0.0) -> LoopS
 class FakeLoop:
     """Answers MissionCommands like the loop: select (ack), arm, abort, reset."""
 
-    def __init__(self, bus: InMemoryBus, keys: Keys, catalog: BuiltinCatalog) -> None:
+    def __init__(self, bus: InMemoryBus, keys: Keys, catalog: SpecCatalog) -> None:
         self.bus = bus
         self.keys = keys
         self.catalog = catalog
@@ -166,7 +166,7 @@ class Cell:
         self.keys = Keys("lab")
         self.clock = FakeClock()
         self.wall = [1_700_000_000.0]
-        self.catalog = BuiltinCatalog()
+        self.catalog = SpecCatalog()
         self.table = FakeTable(
             [ProcessInfo(n, 1000 + i, True, None, True) for i, n in enumerate(PROCESSES)]
         )

@@ -118,9 +118,9 @@ def test_reset_clears_abort(client, cell: Cell) -> None:
     ("body", "status", "fragment"),
     [
         ({"name": "nope"}, 404, "unknown scenario 'nope'"),
-        ({"name": "paper", "overrides": {"mass_kg": 2}}, 422, "not overridable"),
-        ({"name": "paper", "overrides": {"duration_s": "long"}}, 422, "expected a number"),
-        ({"name": "paper", "overrides": {"start_p_W": [1, 2]}}, 422, "list of 3 numbers"),
+        ({"name": "paper", "overrides": {"mass_kg": 2}}, 422, "'mass_kg': no such field"),
+        ({"name": "paper", "overrides": {"duration_s": "long"}}, 422, "duration_s: Input should"),
+        ({"name": "paper", "overrides": {"start.p_W_m": [1, 2]}}, 422, "start.p_W_m.2: Field"),
         ({"name": "pa per"}, 422, "name: String should match pattern"),
         ({"name": "paper", "extra": 1}, 422, "extra: Extra inputs are not permitted"),
         ({"overrides": {}}, 422, "name: Field required"),
@@ -146,9 +146,10 @@ def test_malformed_json_and_bad_queries_are_422(client) -> None:
 def test_read_only_endpoints(client, cell: Cell) -> None:
     assert client.get("/healthz").json() == {"ok": True, "cell": "lab"}
     names = [s["name"] for s in client.get("/api/scenarios").json()]
-    assert names == ["paper", "paper-moving"]
+    assert {"paper", "paper-moving", "calm", "ss4", "deck-5mps"} <= set(names)
     detail = client.get("/api/scenarios/paper").json()
-    assert detail["details"]["approach_duration_s"] == 15.0
+    assert detail["details"]["ideal"]["approach_duration_s"] == 15.0
+    assert "deck.velocity_W_mps" in detail["details"]["overridable"]
     assert client.get("/api/audit").status_code == 401
     assert client.get("/api/audit", headers=AB).status_code == 200
     assert client.get("/docs").status_code == 200

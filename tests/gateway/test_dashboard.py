@@ -19,6 +19,7 @@ import pytest
 import uvicorn
 
 from gateway.api import Credentials, create_app
+from gateway.catalog import SpecCatalog
 from hilmsg.loop import LoopState
 from hilmsg.mission import Phase
 from tests.gateway.fake_cell import Cell, loop_state
@@ -89,7 +90,8 @@ def test_dashboard_end_to_end(server: Server, tmp_path: Path) -> None:
             expect(page.locator("#phase")).to_have_text("IDLE")
             expect(page.locator("#unmet")).to_contain_text("no scenario selected")
             expect(page.locator("#devices")).to_contain_text("robot")
-            expect(page.locator("#scenario-select option")).to_have_count(2)
+            n_scenarios = len(SpecCatalog().list())
+            expect(page.locator("#scenario-select option")).to_have_count(n_scenarios)
 
             # Abort is always enabled; without a token the gateway says why it refused.
             page.click("#abort-btn")

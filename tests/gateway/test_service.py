@@ -106,10 +106,12 @@ def test_select_refuses_unknown_names_bad_overrides_and_armed_loop() -> None:
     cell.ready()
     with pytest.raises(UnknownScenario):
         cell.service.select_scenario("nope", {}, "op")
-    with pytest.raises(ConfigError, match="not overridable"):
+    with pytest.raises(ConfigError, match="'mass': no such field"):
         cell.service.select_scenario("paper", {"mass": 3}, "op")
     with pytest.raises(ConfigError, match="approach_duration_s"):
-        cell.service.select_scenario("paper", {"duration_s": 1.0}, "op")
+        cell.service.select_scenario("paper", {"ideal.duration_s": 1.0}, "op")
+    with pytest.raises(ConfigError, match="must be finite"):
+        cell.service.select_scenario("paper", {"deck.yaw_deg": float("nan")}, "op")
     cell.service.arm("op")
     with pytest.raises(NotReady, match="only while disarmed"):
         cell.service.select_scenario("paper-moving", {}, "op")
