@@ -189,6 +189,7 @@ def run_full(args: argparse.Namespace, spec: Any) -> int:
     figures: list[str] = []
     if trace is not None and result.extra is not None:
         summary["tracking"] = trace.metrics()
+        summary.update(full_figures(trace, result.extra, spec.mission.gear_height_m))
         data = np.hstack([trace.data, result.extra])
         np.savetxt(
             out_dir / "trajectory.csv",
@@ -216,7 +217,51 @@ def run_full(args: argparse.Namespace, spec: Any) -> int:
         sys.stdout.write("\n")
     else:
         print_full_summary(result, out_dir)
+        if "tracking_rmse_m" in summary:
+            sync = summary["sync_rmse_m"]
+            print(
+                f"  flight core           tracking RMSE {100 * summary['tracking_rmse_m']:.1f} cm "
+                f"(on its estimate {100 * summary['control_tracking_rmse_m']:.1f} cm), "
+                f"max tilt {summary['max_tilt_deg']:.1f}°, final error "
+                f"{100 * summary['final_position_error_m']:.1f} cm"
+                + (f", sync RMSE in FOLLOW {100 * sync:.1f} cm" if sync is not None else "")
+            )
     return 0 if result.success else 1
+
+
+def full_figures(trace: Trace, extra: np.ndarray, gear_height_m: float) -> dict[str, Any]:
+    """The flight core's figures of merit (issue 2's keys) for a run on sensors and estimates.
+
+    Over the flying rows only (the reference is undefined before the mission
+    starts). ``tracking_rmse_m`` is the true vehicle against its reference: on
+    GPS-level navigation it is dominated by the estimate's error, which
+    ``control_tracking_rmse_m`` (the estimate against the reference: what the
+    law achieves on its own knowledge) separates out. ``final_position_error_m``
+    and ``sync_rmse_m`` (FOLLOW, the deck synchronised) are the true contact
+    point against the true deck.
+    """
+    from controller.flight_sim import EXTRA_COLUMNS
+    from hilmsg.mission import Phase
+
+    phase = extra[:, EXTRA_COLUMNS.index("phase")]
+    flying = phase != float(Phase.IDLE)
+    if not flying.any():
+        return {}
+    flown = Trace(trace.scenario, trace.data[flying])
+    m = flown.metrics()
+    est = extra[flying][:, [EXTRA_COLUMNS.index(c) for c in ("x_est_m", "y_est_m", "z_est_m")]]
+    nav_err = np.linalg.norm(est - flown.reference, axis=1)
+    contact = flown.position - flown.deck - np.array([0.0, 0.0, gear_height_m])
+    dist = np.linalg.norm(contact, axis=1)
+    follow = phase[flying] == float(Phase.FOLLOW)
+    out: dict[str, Any] = {
+        "final_position_error_m": float(dist[-1]),
+        "tracking_rmse_m": m["tracking_rmse_m"],
+        "control_tracking_rmse_m": float(np.sqrt(np.nanmean(nav_err**2))),
+        "max_tilt_deg": m["max_tilt_deg"],
+        "sync_rmse_m": float(np.sqrt(np.mean(dist[follow] ** 2))) if follow.any() else None,
+    }
+    return out
 
 
 def print_full_summary(r: Any, out_dir: Path) -> None:

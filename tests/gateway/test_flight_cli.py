@@ -1,6 +1,7 @@
 """The flight CLIs: hilgw scenarios, hilgw sim (full loop and --ideal), hilgw montecarlo."""
 
 import json
+import math
 
 import pytest
 
@@ -70,6 +71,12 @@ def test_sim_flies_the_whole_loop_and_writes_the_run_folder(capsys, tmp_path):
     )
     m = json.loads(capsys.readouterr().out)
     assert m["mode"] == "full" and m["success"]
+    # The flight core's keys, on the flying rows, true vehicle against true deck.
+    for key in ("final_position_error_m", "tracking_rmse_m", "max_tilt_deg", "sim_time_s"):
+        assert math.isfinite(m[key]), key
+    assert m["control_tracking_rmse_m"] < m["tracking_rmse_m"]  # navigation error separated
+    assert m["sync_rmse_m"] is not None and m["sync_rmse_m"] < 0.05  # FOLLOW on the deck
+    assert m["tracking"]["tracking_max_m"] >= m["final_position_error_m"]
     assert (tmp_path / "events.txt").read_text().count("→") >= 5
     header = (tmp_path / "trajectory.csv").read_text().splitlines()[0]
     assert "rel_z_est_m" in header and "phase" in header
