@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 import gateway.commands
+from gateway.parent import follow_parent
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # A child of `hilgw run` stops (SIGTERM: its ordered stop) when the gateway dies.
+    follow_parent()
     parser = build_parser()
     args = parser.parse_args(argv)
     func = getattr(args, "func", None)

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gateway.config import CellConfig
+from gateway.parent import ENV as PARENT_ENV
 
 log = logging.getLogger("hilgw.supervisor")
 
@@ -172,6 +173,9 @@ class Supervisor:
         self.children = sorted(specs, key=lambda c: rank.get(c.name, 5))
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
+        # Each child asks for SIGTERM when this process dies (gateway/parent.py): a killed
+        # gateway must not leave the loop flying and the drivers streaming unsupervised.
+        env[PARENT_ENV] = str(os.getpid())
         for c in self.children:
             c.log_path = self.log_dir / f"{c.name}.log"
             out = c.log_path.open("ab")

@@ -4,6 +4,20 @@ The robot controller sends EGM to the driver's port, the Stewart controller
 serves HSP on its port, the flight controller + camera send MAVLink to the
 MAVLink driver: the ports come from the cell file (defaults: EGM 6510, HSP
 7410, MAVLink 14550, all on 127.0.0.1). Stops on Ctrl-C or SIGTERM.
+
+The emulated devices' own state changes are logged as a real controller's
+event log would show them, with the Unix time (one line each, e.g.
+``emulated cell: t_unix=1765700000.123 robot at_rest``): the robot's motion
+(``moving`` / ``at_rest``: every axis slower than 1e-3 rad/s or m/s) and its
+MCI state, the platform's controller state and legs (``moving`` / ``at_rest``).
+This is the physical truth a chaos test reads after a process died.
+
+Started by ``hilgw run`` and its gateway dies (SIGTERM by the parent-death
+signal, ``gateway/parent.py``): the cell does not vanish under the drivers'
+ramp-down like switched-off hardware would. It keeps running, as the real
+devices would, until they have come to rest by themselves (the robot's EGM
+``CommTimeout`` ends its motion once the driver is gone, the platform's
+watchdog holds it), at most ``LINGER_S``, then stops.
 """
 
 from __future__ import annotations
@@ -12,8 +26,19 @@ import argparse
 import logging
 import signal
 import threading
+import time
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sim_backends.cell.emulator import EmulatedCell
+
+log = logging.getLogger("hilgw.emulate.cell")
+
+REST_SPEED = 1e-3  # rad/s or m/s: slower than this on every axis / leg is at rest
+MONITOR_PERIOD_S = 0.02
+LINGER_S = 10.0
 
 
 def register_emulator(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -27,11 +52,57 @@ def register_emulator(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.set_defaults(func=run)
 
 
+class DeviceMonitor:
+    """Logs the emulated devices' state changes (see the module doc); knows when all rest."""
+
+    def __init__(self, cell: EmulatedCell) -> None:
+        self.cell = cell
+        self._last: dict[str, str] = {}
+        self.at_rest = threading.Event()
+
+    def sample(self) -> None:
+        js = self.cell.robot.joints()
+        robot_speed = max(*(abs(v) for v in js.qd_rad_s), abs(js.track_speed_mps))
+        mci = self.cell.robot.status().mci.name
+        plat = self.cell.stewart.truth()
+        leg_speed = max(abs(v) for v in plat.speeds_mps)
+        now = {
+            "robot": "at_rest" if robot_speed < REST_SPEED else "moving",
+            "robot mci": mci,
+            "stewart": plat.state.name,
+            "stewart legs": "at_rest" if leg_speed < REST_SPEED else "moving",
+        }
+        t_unix = time.time()
+        for what, value in now.items():
+            if self._last.get(what) != value:
+                log.info("emulated cell: t_unix=%.3f %s %s", t_unix, what, value)
+        self._last = now
+        # At rest for good: the robot's motion has ended (a stream that stopped keeps
+        # it RUNNING until its CommTimeout) and the platform is not following.
+        if (
+            now["robot"] == "at_rest"
+            and mci != "RUNNING"
+            and now["stewart legs"] == "at_rest"
+            and plat.state.name not in ("ENGAGING", "ENGAGED")
+        ):
+            self.at_rest.set()
+        else:
+            self.at_rest.clear()
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.wait(MONITOR_PERIOD_S):
+            try:
+                self.sample()
+            except Exception:  # the monitor must never take the cell down
+                log.exception("device monitor")
+
+
 def run(args: argparse.Namespace) -> int:
     # Composition at the command's edge: the cell file is the gateway's vocabulary.
     from gateway.cell import build_geometry
     from gateway.config import load_cell
     from gateway.emulated_cell import cell_emulator_config
+    from gateway.parent import parent_died
     from sim_backends.cell.emulator import EmulatedCell
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s cell %(levelname)s %(message)s")
@@ -46,8 +117,20 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     cell.start()
+    monitor = DeviceMonitor(cell)
+    monitor_stop = threading.Event()
+    thread = threading.Thread(target=monitor.run, args=(monitor_stop,), name="monitor")
+    thread.start()
     try:
         stop.wait(args.duration)
+        if parent_died():
+            log.warning("the gateway died: waiting for the devices to come to rest")
+            if monitor.at_rest.wait(LINGER_S):
+                log.info("the devices are at rest: stopping")
+            else:
+                log.warning("the devices did not come to rest within %.0f s: stopping", LINGER_S)
     finally:
+        monitor_stop.set()
+        thread.join(1.0)
         cell.stop()
     return 0
