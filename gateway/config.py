@@ -210,6 +210,9 @@ class MappingSection(_Model):
 class RecorderSection(_Model):
     dir: Path = Path("runs")
     flush_period_s: float = Field(0.5, gt=0.0, le=1.0)  # a crash loses at most this
+    # A run that ends in ABORT is recorded this much longer: the devices coming to rest
+    # (robot ramp to a hold, platform parking: up to ~10 s) are the post-mortem's evidence.
+    after_abort_s: float = Field(15.0, ge=0.0, le=300.0)
 
 
 class ScenarioSection(_Model):

@@ -266,6 +266,7 @@ class GatewayService:
         telemetry_history: int = 3000,
         abort_republish_s: float = 0.2,
         alive_name: str | None = "gateway",
+        record_after_abort_s: float = 15.0,
     ) -> None:
         self._bus = bus
         self.keys = keys
@@ -281,6 +282,7 @@ class GatewayService:
         self._tele_period_ns = int(1e9 / telemetry_rate_hz) if telemetry_rate_hz > 0 else 0
         self._abort_republish_ns = int(abort_republish_s * 1e9)
         self._alive_name = alive_name
+        self._record_after_abort_s = record_after_abort_s
 
         self._lock = threading.Lock()  # state
         self._cmd_lock = threading.Lock()  # seq + publish order
@@ -298,6 +300,8 @@ class GatewayService:
         self._abort: _Abort | None = None
         self._was_armed = False
         self._recording: Path | None = None
+        self._recording_gen = 0  # +1 per recording started: a late timer stops only its own
+        self._recording_timer: threading.Timer | None = None
         # Start above any earlier gateway's numbers: the loop echoes the last seq it applied.
         self._seq = int(wall_clock() * 1000)
         self.commands_sent = 0
@@ -341,16 +345,21 @@ class GatewayService:
 
     def _on_alive(self, key: str, alive: bool) -> None:
         name = key.rsplit("/", 1)[-1]
+        lost_while_armed = False
         with self._lock:
             before = self._alive.get(name)
             self._alive[name] = alive
             if before is True and not alive:
-                level: Literal["warning", "error"] = (
-                    "error" if name in self.required_processes else "warning"
-                )
+                required = name in self.required_processes
+                level: Literal["warning", "error"] = "error" if required else "warning"
                 self._notice(level, f"process {name} lost its liveliness token")
+                lost_while_armed = required and self._was_armed
             elif alive and before is False:
                 self._notice("info", f"process {name} is alive again")
+        if lost_while_armed:
+            # A required process gone mid-run (killed, hung past its lease, on another host
+            # where no supervisor sees it exit): abort at once; the rest hold and park.
+            self.abort("gateway (liveliness)", f"process {name} lost its liveliness token")
 
     def _on_health(self, msg: DeviceHealth, _rx_ns: int) -> None:
         now = self._clock()
@@ -374,7 +383,10 @@ class GatewayService:
             if self._was_armed and not msg.armed:
                 stop = True  # the run has ended: close its recording
             self._was_armed = msg.armed
-        if stop:
+        if stop and msg.phase == Phase.ABORT:
+            # Keep recording the devices coming to rest (robot ramp, platform park).
+            self._stop_recording_after(self._record_after_abort_s)
+        elif stop:
             self._stop_recording()
         self._republish_selection(now)
 
@@ -832,6 +844,10 @@ class GatewayService:
             republish = first or now - a.last_publish_ns >= self._abort_republish_ns
             if republish:
                 a.last_publish_ns = now
+        if first:
+            # Whatever the loop still reports (nothing, if it died): the recording ends
+            # once the devices have had time to come to rest.
+            self._stop_recording_after(self._record_after_abort_s)
         if not republish:
             return CommandResult(
                 kind="ABORT",
@@ -915,9 +931,33 @@ class GatewayService:
             return
         with self._lock:
             self._recording = path
+            self._recording_gen += 1
+            timer, self._recording_timer = self._recording_timer, None
+        if timer is not None:
+            timer.cancel()
+
+    def _stop_recording_after(self, delay_s: float) -> None:
+        """Close the current recording in ``delay_s`` (unless it is closed or replaced first)."""
+        with self._lock:
+            if self._recording is None or self._recording_timer is not None:
+                return
+            gen = self._recording_gen
+            timer = threading.Timer(delay_s, self._stop_recording_of, args=(gen,))
+            timer.daemon = True
+            self._recording_timer = timer
+        timer.start()
+
+    def _stop_recording_of(self, gen: int) -> None:
+        with self._lock:
+            current = gen == self._recording_gen
+        if current:
+            self._stop_recording()
 
     def _stop_recording(self) -> None:
         with self._lock:
+            timer, self._recording_timer = self._recording_timer, None
+            if timer is not None and timer is not threading.current_thread():
+                timer.cancel()
             if self._recorder is None or self._recording is None:
                 return
             self._recording = None

@@ -58,6 +58,9 @@ class Flight:
     def __init__(self) -> None:
         self.events: list[MissionEvent] = []
         self.touchdown: MissionEvent | None = None
+        # Set by the supervisor when a required process exits: the flight is over (a dead
+        # loop never reports the end of the run; waiting for it would last until --timeout).
+        self.fault = ""
         self.lock = threading.Lock()
 
     def on_event(self, m: MissionEvent, _t: int) -> None:
@@ -179,6 +182,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"hilgw run: {name} exited with code {code}: aborting the mission", file=sys.stderr)
         if service is not None:
             service.abort("supervisor", f"{name} exited ({code})")
+        flight.fault = f"{name} exited with code {code}"
 
     sup.on_required_exit = required_exit
     bus.watch_alive(keys.alive_all, sup.on_alive)
@@ -195,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
             process_table=table,
             recorder=recorder,
             audit_path=record_dir / "audit.jsonl",
+            record_after_abort_s=cfg.recorder.after_abort_s,
         )
         service.start()
         emu = ", ".join(cfg.emulated_devices) if cfg.any_emulated else "none"
@@ -322,6 +327,9 @@ def fly(
     print("hilgw run: armed", flush=True)
     armed_seen = False
     while not stop.is_set():
+        if flight.fault:
+            print(f"hilgw run: flight aborted: {flight.fault}", file=sys.stderr)
+            return 1
         if time.monotonic() > deadline:
             print("hilgw run: timed out during the flight: aborting", file=sys.stderr)
             service.abort(who, "timeout")

@@ -231,3 +231,60 @@ def test_a_selection_lost_before_the_loop_subscribed_is_republished_until_acknow
     assert cell.loop.commands[-1].kind == CommandKind.SELECT_SCENARIO
     cell.loop.publish()  # within the re-publish period: nothing more
     assert len(cell.loop.commands) == 1
+
+
+def _wait_for(condition, timeout_s: float = 5.0) -> bool:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def test_a_run_that_aborts_is_recorded_until_the_devices_rest(tmp_path: Path) -> None:
+    rec = _FakeRecorder(tmp_path)
+    cell = Cell(recorder=rec, record_after_abort_s=0.2)
+    cell.ready()
+    cell.service.arm("op")
+    cell.loop.publish(armed=True, phase=Phase.APPROACH)
+    cell.service.abort("op", "test")
+    cell.loop.publish(armed=False, phase=Phase.ABORT)  # disarmed by the abort: not yet closed
+    assert rec.calls == ["start paper"]
+    assert _wait_for(lambda: rec.calls == ["start paper", "stop"])
+    assert cell.service.status().recording is None
+
+
+def test_a_reset_during_the_tail_closes_the_recording_once(tmp_path: Path) -> None:
+    rec = _FakeRecorder(tmp_path)
+    cell = Cell(recorder=rec, record_after_abort_s=0.2)
+    cell.ready()
+    cell.service.arm("op")
+    cell.service.abort("op", "test")
+    cell.loop.publish(armed=False, phase=Phase.ABORT)
+    cell.service.reset("op")
+    assert rec.calls == ["start paper", "stop"]
+    cell.clock.advance(1.0)
+    assert not _wait_for(lambda: len(rec.calls) > 2, timeout_s=0.4)  # the timer was cancelled
+
+
+def test_a_required_process_losing_liveliness_mid_run_aborts() -> None:
+    cell = Cell()
+    cell.ready()
+    cell.service.arm("op")
+    cell.loop.publish(armed=True, phase=Phase.APPROACH)
+    cell.set_alive("stewart", False)
+    kinds = [c.kind for c in cell.loop.commands]
+    assert kinds[-1] == CommandKind.ABORT, kinds
+    st = cell.service.status()
+    assert st.abort.latched and "stewart" in st.abort.reason
+
+
+def test_liveliness_lost_while_disarmed_does_not_abort() -> None:
+    cell = Cell()
+    cell.ready()
+    cell.set_alive("stewart", False)
+    assert CommandKind.ABORT not in [c.kind for c in cell.loop.commands]
+    assert not cell.service.status().abort.latched
