@@ -562,8 +562,13 @@ class JointStreamer(_Streamer):
             self._pursuit_t0 = self._ramp_t0
             self._pursuit_v = self._zero_rate()
         v0 = self._pursuit_v
-        # The robot's own cycle, not the jittery time between datagram arrivals.
+        # The robot's own cycle, not the jittery time between datagram arrivals; but as many
+        # whole cycles as have passed since the last command (1..4): with robot datagrams
+        # lost, a pursuit stepping one cycle per datagram fell behind a moving target and
+        # never joined the stream (30 % loss: ramping in for ever).
         dt = self.config.cycle_s
+        if last is not None:
+            dt *= min(max(round((now_ns - last[1]) * 1e-9 / dt), 1), 4)
         goal = self._extrapolated(cur, now_ns)
         vt = target_xd if target_xd is not None else self._stream_rate()
         xs, vs = [], []

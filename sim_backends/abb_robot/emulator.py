@@ -58,6 +58,7 @@ from hilmsg.errors import ConfigError, DecodeError
 from hilmsg.frames import Joints6, Quat, Vec3
 from hilmsg.lifecycle import LifecycleState
 from hilmsg.robot import MciState, MotorState, RapidState
+from sim_backends.abb_robot.audit import CommandAudit
 from sim_backends.abb_robot.faults import FaultConfig
 from sim_backends.abb_robot.model import JointLaw, MotionParams, PoseLaw, pad, ramp_factor
 
@@ -101,6 +102,9 @@ class RobotEmulatorConfig:
     # SCHED_FIFO priority of the controller thread (0: normal). A real controller is a
     # real-time system; the benchmark's instrument should not wait behind other processes.
     rt_priority: int = 0
+    # Audit every received joint command against these limits (the driver's; None: off).
+    audit_limits: JointLimits | None = None
+    audit_guard_slack: float = 2.0
 
     def __post_init__(self) -> None:
         if not 0.001 <= self.cycle_s <= 0.1:
@@ -243,6 +247,11 @@ class EmulatedRobot:
         self._snapshot: JointState | None = None
         self._status: EmulatorStatus | None = None
         self.error: BaseException | None = None
+        self.audit: CommandAudit | None = None
+        if cfg.audit_limits is not None and cfg.mode == "joint":
+            self.audit = CommandAudit(
+                cfg.audit_limits, cfg.period_s, cfg.audit_guard_slack, cfg.has_track
+            )
         self._publish()
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -465,6 +474,8 @@ class EmulatedRobot:
                 self._counts["sensor_bad"] += 1
                 continue
             self._note_sensor_seqno(dg.seqno)
+            if self.audit is not None:
+                self.audit.add(dg, rx_ns)
             apply_ns = rx_ns + int(self.config.motion.dead_time_s * 1e9)
             if f.jitter_in_s:
                 apply_ns += int(self._rng.uniform(0.0, f.jitter_in_s) * 1e9)
@@ -563,6 +574,8 @@ class EmulatedRobot:
         self._rapid = RapidState.RUNNING
         self._first_sensor_seqno = None
         self._last_sensor_seqno = None
+        if self.audit is not None:
+            self.audit.reset()
         self._event(now, f"session {self._session}: RAPID started, EGM connected")
         if self._motor is MotorState.ON:
             self._do_run(now)
@@ -636,6 +649,10 @@ class EmulatedRobot:
             track = (*(track or (0.0,)), 0.0, 0.0, 0.0, 0.0, 0.0)
             track_ref = (*(track_ref or (0.0,)), 0.0, 0.0, 0.0, 0.0, 0.0)
         fb = Axes(joints, track, pose, clock, stamp)
+        if self.audit is not None and track is not None:
+            self.audit.reported((*joints, track[0]))
+        elif self.audit is not None:
+            self.audit.reported(tuple(joints))
         pl = Axes(joints_ref, track_ref, pose_pl, clock, stamp)
         speed = max(abs(v) / m for v, m in zip(self._v, self._law.speed_cap, strict=True))
         return RobotDatagram(

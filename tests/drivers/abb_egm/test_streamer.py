@@ -100,6 +100,24 @@ def test_ramp_in_catches_a_target_moving_near_the_speed_limit():
     assert max(abs(r[6]) for r in acc) <= LIM.accel[6] * (1 + LIM.accel_tolerance) * 1.001
 
 
+def test_ramp_in_joins_a_moving_target_when_robot_datagrams_are_lost():
+    # A third of the robot's datagrams lost (no step for them): the pursuit advances by the
+    # whole cycles that passed, so it still catches the moving target and streams it. It
+    # stepped one cycle per datagram before, fell behind at every loss and never joined.
+    s = streamer(ramp_s=0.0)
+    speed = [0.0] * 7
+    speed[0], speed[6] = 0.5 * LIM.speed[0], 0.5 * LIM.speed[6]
+    cmds = []
+    for i in range(700):
+        if i % 3 == 2:
+            continue  # this cycle's datagram was lost: no step
+        t = i * CYCLE
+        x = tuple(m + v * 0.004 * i for m, v in zip(MEASURED, speed, strict=True))
+        cmds.append(s.step(t, MEASURED, sp(x, t, i, xd=speed), True))
+    assert s.guard_trips == 0
+    assert cmds[-1].phase is Phase.STREAM
+
+
 def test_a_late_target_is_extrapolated_along_its_speed_not_frozen():
     s = streamer()
     v = 0.1
