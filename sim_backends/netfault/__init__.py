@@ -1,0 +1,1 @@
+"""A UDP fault-injecting proxy for any device link on loopback (``hilgw emulate netfault``)."""
