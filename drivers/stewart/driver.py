@@ -101,6 +101,9 @@ from hilmsg.stewart import (
 DEFAULT_CONTROLLER_PORT = 7410
 """HSP's customary controller port (configurable everywhere; not IANA-registered)."""
 
+MAX_FEEDBACK_LOSS = 0.02  # above this share of feedback lost in the window: DEGRADED
+LOSS_WINDOW_NS = 1_000_000_000
+
 _FOLLOWING = (StewartState.ENGAGING, StewartState.ENGAGED)
 _ZERO6: Joints6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
@@ -248,6 +251,10 @@ class StewartDriverCore:
         self.rx_bad = 0
         self.resyncs = 0
         self._last_echo: int | None = None
+        # (time, lost, expected) of the feedback sequence at each health(): loss over the last
+        # LOSS_WINDOW_NS, so the health recovers once the link does (the cumulative ratio
+        # held a healthy link DEGRADED for tens of seconds after a lossy spell).
+        self._loss_hist: deque[tuple[int, int, int]] = deque()
 
     # ------------------------------------------------------------------ inputs
     def on_target(self, msg: StewartLegTarget, rx_ns: int) -> TargetVerdict:
@@ -549,6 +556,7 @@ class StewartDriverCore:
         fb = self._fb
         fresh = fb is not None and (now_ns - self._fb_rx_ns) * 1e-9 <= self.cfg.feedback_timeout_s
         recent = 1_000_000_000
+        recent_loss = self._recent_loss(now_ns)
         detail = f"{self.mode.name.lower()}: {self.reason}"
         if not fresh:
             state = HealthState.OFFLINE
@@ -560,8 +568,8 @@ class StewartDriverCore:
                 problems.append(f"target refused: {self.last_refusal}")
             if self._last_bad_ns is not None and now_ns - self._last_bad_ns < recent:
                 problems.append("invalid datagrams from the controller")
-            if self.fb_seq.loss_ratio > 0.02:
-                problems.append(f"feedback loss {self.fb_seq.loss_ratio:.1%}")
+            if recent_loss > MAX_FEEDBACK_LOSS:
+                problems.append(f"feedback loss {recent_loss:.1%} in the last second")
             assert fb is not None
             if fb.faults:
                 problems.append(f"controller faults {StewartFault.describe(fb.faults)}")
@@ -578,13 +586,26 @@ class StewartDriverCore:
             detail=detail,
             rx_rate_hz=self.fb_arrivals.rate_hz,
             period_jitter_us_p99=_finite_or_zero(self.send_periods.jitter_us_p99),
-            loss_ratio=self.fb_seq.loss_ratio,
+            loss_ratio=recent_loss,
             rx_bad=self.rx_bad + rx_foreign,
             tx_count=self.sent,
             rx_count=self.rx_feedback,
         )
         self._health_seq += 1
         return msg
+
+    def _recent_loss(self, now_ns: int) -> float:
+        """Feedback loss ratio over the last :data:`LOSS_WINDOW_NS` (less before it has passed)."""
+        q = self.fb_seq
+        lost = q.lost
+        expected = q.received - q.duplicates + lost
+        hist = self._loss_hist
+        hist.append((now_ns, lost, expected))
+        while len(hist) > 1 and now_ns - hist[1][0] >= LOSS_WINDOW_NS:
+            hist.popleft()
+        _t0, lost0, expected0 = hist[0]
+        d_expected = expected - expected0
+        return (lost - lost0) / d_expected if d_expected > 0 else 0.0
 
     def stats(self, rx_foreign: int = 0) -> DriverStats:
         return DriverStats(

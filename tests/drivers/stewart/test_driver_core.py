@@ -265,3 +265,27 @@ def test_an_operator_abort_parks_whatever_the_loop_sends_until_reset():
     cell.driver.abort_reason = ""  # RESET
     engaged(cell)
     assert cell.violations() == 0
+
+
+def test_feedback_loss_degrades_the_health_only_while_it_lasts():
+    cell = SimCell()
+    engaged(cell)
+
+    def health_every_100ms(seconds):
+        states = []
+        for _ in range(round(seconds / 0.1)):
+            cell.run(0.1)
+            states.append(cell.driver.health(cell.t_ns))
+        return states
+
+    health_every_100ms(1.0)
+    cell.link.feedback_loss = 0.3
+    lossy = health_every_100ms(2.0)
+    assert lossy[-1].state == HealthState.DEGRADED and "feedback loss" in lossy[-1].detail
+    cell.link.feedback_loss = 0.0
+    # One second of a clean link later the loss has left the window: OK again (the
+    # cumulative ratio kept it DEGRADED for ~30 s after these 2 s).
+    clean = health_every_100ms(1.5)
+    assert clean[-1].state == HealthState.OK, clean[-1].detail
+    assert clean[-1].loss_ratio == 0.0
+    assert cell.violations() == 0
