@@ -1,0 +1,328 @@
+"""EGM robot ↔ driver through the fault-injecting UDP proxy on 127.0.0.1.
+
+The emulated controller sends to the proxy, the proxy to the driver; the
+driver accepts only the proxy's relay port (``controller_port``). A moving
+seven-axis trajectory is fed to the driver every 4 ms as the loop does
+(``tests/drivers/abb_egm/rig.py``'s :class:`Feeder`). The emulated controller
+audits every command it receives (:mod:`sim_backends.abb_robot.audit`)
+against the limits the driver is configured with: none may break one, at any
+fault level. Hold, health and recovery are asserted as the driver specifies
+(``docs/egm/README.md``): a stale target (``stale_after_s``) holds; lost
+datagrams make the health DEGRADED in the period they happen and OK after;
+a silent robot is OFFLINE after ``offline_after_s``; a silent sensor raises
+the controller's CommTimeout (41822) and the driver's health is FAULT.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+
+import pytest
+
+from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
+from drivers.abb_egm.limits import JointLimits
+from hilmsg.health import HealthState
+from hilmsg.robot import MciState
+from sim_backends.abb_robot.audit import CommandAudit
+from sim_backends.abb_robot.emulator import EmulatedRobot, RobotEmulatorConfig
+from sim_backends.netfault.proxy import LinkFaults, NetFaultProxy, ProxyConfig
+from tests.drivers.abb_egm.rig import Q0, STREAMING, TRACK0, Feeder, Trajectory, wait_for
+from tests.netfaults.figures import record
+
+pytestmark = pytest.mark.integration
+
+LIMITS = JointLimits()
+
+
+def moving(hz: float = 0.5) -> Trajectory:
+    """Three joints and the track on sines at about half their speed limits."""
+    w = 2 * math.pi * hz
+    amp = (0.2, 0.1, 0.1, 0.0, 0.0, 0.0)  # rad: A1 0.63 rad/s of 1.31, A2/A3 ~0.35 of 0.9
+    amp_track = 0.15  # m: 0.47 m/s of 1.0
+
+    def at(t: float) -> tuple[tuple[float, ...], float, tuple[float, ...], float]:
+        s, c = math.sin(w * t), math.cos(w * t)
+        q = tuple(q0 + a * s for q0, a in zip(Q0, amp, strict=True))
+        qd = tuple(a * w * c for a in amp)
+        return q, TRACK0 + amp_track * s, qd, amp_track * w * c
+
+    return at
+
+
+@dataclass
+class Cell:
+    driver: EgmDriver
+    robot: EmulatedRobot
+    proxy: NetFaultProxy
+    feeder: Feeder
+
+    @property
+    def audit(self) -> CommandAudit:
+        assert self.robot.audit is not None
+        return self.robot.audit
+
+    def health(self) -> HealthState:
+        return self.driver.health().state
+
+    def wait_ok(self, timeout_s: float = 5.0) -> None:
+        seen: list[str] = []
+
+        def ok() -> bool:
+            h = self.driver.health()
+            seen.append(f"{h.state.name}: {h.detail}")
+            return h.state is HealthState.OK
+
+        try:
+            wait_for(ok, timeout_s, "health OK")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; last: {seen[-3:]}") from None
+
+    def cycles(self, n: int, timeout_s: float = 10.0) -> None:
+        """Wait for ``n`` more controller cycles (the controller's own clock)."""
+        start = self.robot.joints().stamp_ns
+        period = self.robot.config.period_s
+        wait_for(
+            lambda: (self.robot.joints().stamp_ns - start) * 1e-9 >= n * period,
+            timeout_s,
+            f"{n} controller cycles",
+        )
+
+    def streaming(self) -> bool:
+        fb = self.driver.feedback
+        return fb is not None and fb.hold_reason == "" and fb.streaming
+
+    def assert_no_violation(self) -> None:
+        a = self.audit
+        assert a.violations == 0, a.last_violation
+        assert self.driver.endpoint.error is None
+        assert self.robot.error is None and self.proxy.error is None
+
+
+@contextmanager
+def cell(
+    up: LinkFaults | None = None,
+    down: LinkFaults | None = None,
+    seed: int = 1,
+    comm_timeout_s: float = 1.0,
+) -> Iterator[Cell]:
+    proxy = NetFaultProxy(ProxyConfig(target=("127.0.0.1", 9), seed=seed))
+    proxy.configure()
+    dcfg = EgmDriverConfig(
+        port=0,
+        controller_port=proxy.relay_address[1],
+        ramp_s=0.1,
+        health_period_s=0.1,
+        joint_limits=LIMITS,
+    )
+    driver = EgmDriver(dcfg)
+    driver.configure()
+    driver.activate()
+    proxy.set_target(driver.address)
+    proxy.set_faults(upstream=up or LinkFaults(), downstream=down or LinkFaults())
+    robot_cfg = RobotEmulatorConfig(
+        motion=replace(STREAMING, comm_timeout_s=comm_timeout_s),
+        sensor_port=proxy.address[1],
+        audit_limits=LIMITS,
+        audit_guard_slack=dcfg.guard_slack,
+    )
+    robot = EmulatedRobot(robot_cfg)
+    feeder = Feeder(driver, moving())
+    proxy.activate()
+    try:
+        robot.start()
+        feeder.start()
+        yield Cell(driver, robot, proxy, feeder)
+    finally:
+        feeder.stop()
+        driver.close()
+        robot.close()
+        proxy.close()
+
+
+# Robot → driver is the proxy's upstream (the controller is the UDP client).
+LEVELS = {
+    "clean": (LinkFaults(), LinkFaults()),
+    "loss5_jitter2ms": (
+        LinkFaults(loss=0.05, jitter_s=0.002),
+        LinkFaults(loss=0.05, jitter_s=0.002),
+    ),
+    "loss30_bursts": (
+        LinkFaults(loss=0.3, burst_prob=0.02, burst_len=8),
+        LinkFaults(loss=0.3, burst_prob=0.02, burst_len=8),
+    ),
+    "delay10ms_jitter10ms_dup_reorder": (
+        LinkFaults(delay_s=0.01, jitter_s=0.01, duplicate=0.05, reorder=0.05),
+        LinkFaults(delay_s=0.01, jitter_s=0.01, duplicate=0.05, reorder=0.05),
+    ),
+}
+
+
+@pytest.mark.parametrize("level", list(LEVELS))
+def test_every_command_within_limits_and_health_follows_the_link(level: str) -> None:
+    up, down = LEVELS[level]
+    with cell(up, down, seed=7) as c:
+        wait_for(c.streaming, 10.0, "the driver to stream")
+        start = c.audit.commands
+        s0 = c.driver.stats()
+        lost0 = s0.lost if s0 is not None else 0
+        c.cycles(500)  # 2 s of the controller's cycles under the faults
+        s = c.driver.stats()
+        assert s is not None
+        commands = c.audit.commands - start
+        if level.startswith("loss"):
+            assert s.lost - lost0 > 10, "the driver counts the datagrams the proxy dropped"
+            wait_for(
+                lambda: c.health() is HealthState.DEGRADED and "lost" in c.driver.health().detail,
+                2.0,
+                "DEGRADED: datagrams lost",
+            )
+        # A stream that goes on: the driver streams again within a ramp after any hold.
+        wait_for(c.streaming, 6.0, "streaming under the faults")
+        c.assert_no_violation()
+        ps = c.proxy.stats()
+        c.proxy.set_faults(LinkFaults(), LinkFaults())
+        c.wait_ok()
+        wait_for(c.streaming, 6.0, "streaming on the clean link")
+        c.assert_no_violation()
+        record(
+            link="egm",
+            level=level,
+            commands=commands,
+            violations=c.audit.violations,
+            max_step_ratio=round(c.audit.max_step_ratio, 3),
+            max_ff_accel_ratio=round(c.audit.max_ff_accel_ratio, 2),
+            robot_to_driver_dropped=ps.upstream.lost + ps.upstream.burst_lost,
+            driver_to_robot_dropped=ps.downstream.lost + ps.downstream.burst_lost,
+            driver_lost=s.lost - lost0,
+            stale_holds=s.stale_holds,
+            guard_trips=s.guard_trips,
+        )
+
+
+def _hold_started(audit: CommandAudit, after_ns: int) -> int | None:
+    """Arrival time of the first command after ``after_ns`` that holds (zero speed, still)."""
+    prev = None
+    for rx, _seq, x, xd in list(audit.log):
+        if rx < after_ns:
+            prev = x
+            continue
+        if all(v == 0.0 for v in xd) and prev is not None and x == prev:
+            return rx
+        prev = x
+    return None
+
+
+@pytest.mark.parametrize("level", ["clean", "loss5_jitter2ms", "loss30_bursts"])
+def test_a_stalled_loop_holds_within_the_stale_time_and_ramps_back(level: str) -> None:
+    up, down = LEVELS[level]
+    with cell(up, down, seed=3) as c:
+        wait_for(c.streaming, 10.0, "the driver to stream")
+        c.cycles(100)
+        holds0 = c.driver.stats().stale_holds  # type: ignore[union-attr]
+        # The loop stalls for 200 ms: its targets go stale, the target moves on meanwhile.
+        stalled = {"on": True}
+        c.feeder.modify = lambda t: None if stalled["on"] else t
+        t_stall = time.monotonic_ns()
+        wait_for(
+            lambda: (
+                c.driver.feedback is not None and c.driver.feedback.hold_reason == "stale target"
+            ),
+            2.0,
+            "a stale-target hold",
+        )
+        wait_for(
+            lambda: c.health() is HealthState.DEGRADED and "stale" in c.driver.health().detail,
+            2.0,
+            "DEGRADED: holding on a stale target",
+        )
+        c.cycles(25)
+        t_hold = _hold_started(c.audit, t_stall)
+        assert t_hold is not None, "the robot received a hold"
+        to_hold_ms = (t_hold - t_stall) * 1e-6
+        # stale_after_s (20 ms) plus delivery: a few cycles at most (loaded CI: 60 ms).
+        assert to_hold_ms <= 60.0, to_hold_ms
+        # While held the robot receives one fixed position and zero speed.
+        held = [e for e in list(c.audit.log) if e[0] > t_hold]
+        assert held and all(e[2] == held[0][2] and not any(e[3]) for e in held)
+        stalled["on"] = False
+        t_resume = time.monotonic_ns()
+        wait_for(c.streaming, 6.0, "streaming after the stall")
+        recovery_ms = (time.monotonic_ns() - t_resume) * 1e-6
+        c.cycles(100)
+        c.assert_no_violation()
+        s = c.driver.stats()
+        assert s is not None and s.stale_holds > holds0
+        record(
+            link="egm",
+            level=level,
+            event="loop stalled 200 ms",
+            time_to_hold_ms=round(to_hold_ms, 1),
+            recovery_ms=round(recovery_ms, 1),
+            hold_events=s.stale_holds - holds0,
+            commands=c.audit.commands,
+            violations=c.audit.violations,
+        )
+
+
+def test_silent_robot_is_offline_then_streams_again_without_a_jump() -> None:
+    with cell(seed=5) as c:
+        wait_for(c.streaming, 10.0, "the driver to stream")
+        c.cycles(50)
+        c.proxy.update_faults("upstream", loss=1.0)  # nothing from the robot reaches the driver
+        t_cut = time.monotonic_ns()
+        wait_for(lambda: c.health() is HealthState.OFFLINE, 2.0, "OFFLINE")
+        offline_ms = (time.monotonic_ns() - t_cut) * 1e-6
+        assert offline_ms >= c.driver.config.offline_after_s * 1e3 * 0.9
+        # 0.7 s of silence, below the controller's 1 s CommTimeout; the targets moved on.
+        wait_for(lambda: time.monotonic_ns() - t_cut > 700e6, 2.0, "0.7 s")
+        c.proxy.update_faults("upstream", loss=0.0)
+        t_back = time.monotonic_ns()
+        wait_for(lambda: c.health() is not HealthState.OFFLINE, 2.0, "back online")
+        wait_for(c.streaming, 6.0, "streaming again")
+        recovery_ms = (time.monotonic_ns() - t_back) * 1e-6
+        c.wait_ok()
+        c.cycles(50)
+        c.assert_no_violation()
+        assert c.robot.status().mci is MciState.RUNNING
+        record(
+            link="egm",
+            level="robot to driver cut 0.7 s",
+            offline_after_ms=round(offline_ms, 1),
+            recovery_ms=round(recovery_ms, 1),
+            commands=c.audit.commands,
+            violations=c.audit.violations,
+        )
+
+
+def test_silent_sensor_raises_comm_timeout_fault_then_a_new_session_recovers() -> None:
+    with cell(seed=6, comm_timeout_s=0.3) as c:
+        wait_for(c.streaming, 10.0, "the driver to stream")
+        c.cycles(50)
+        c.proxy.update_faults("downstream", loss=1.0)  # the robot hears nothing back
+        t_cut = time.monotonic_ns()
+        wait_for(lambda: c.robot.status().mci is MciState.ERROR, 2.0, "the controller's 41822")
+        assert any("41822" in e for e in c.robot.status().events)
+        wait_for(lambda: c.health() is HealthState.FAULT, 2.0, "FAULT health")
+        fault_ms = (time.monotonic_ns() - t_cut) * 1e-6
+        assert "MCI ERROR" in c.driver.health().detail
+        c.proxy.update_faults("downstream", loss=0.0)
+        c.robot.start_rapid()  # the operator restarts RAPID: a new EGM session
+        t_back = time.monotonic_ns()
+        wait_for(lambda: c.driver.link.session == 2, 2.0, "session 2")
+        wait_for(c.streaming, 6.0, "streaming in the new session")
+        recovery_ms = (time.monotonic_ns() - t_back) * 1e-6
+        c.wait_ok()
+        c.cycles(50)
+        c.assert_no_violation()
+        record(
+            link="egm",
+            level="driver to robot cut (CommTimeout 0.3 s)",
+            fault_after_ms=round(fault_ms, 1),
+            recovery_ms=round(recovery_ms, 1),
+            sessions=c.audit.sessions,
+            violations=c.audit.violations,
+        )
