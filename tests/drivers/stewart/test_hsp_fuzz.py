@@ -31,9 +31,12 @@ def mutated(draw: st.DrawFn, valid: bytes) -> bytes:
 def _check(out: CommandFrame | FeedbackFrame) -> None:
     if isinstance(out, CommandFrame):
         assert out.command in tuple(StewartCommand)
-        values = (
-            out.lengths_m if out.lengths_m is not None else (*out.pose.p_PD_m, *out.pose.rpy_PD_rad)
-        )  # type: ignore[union-attr]
+        pose = out.pose
+        if out.lengths_m is not None:
+            values: tuple[float, ...] = tuple(out.lengths_m)
+        else:
+            assert pose is not None
+            values = (*pose.p_PD_m, *pose.rpy_PD_rad)
     else:
         assert out.state in tuple(StewartState)
         values = (*out.lengths_m, *out.speeds_mps)
