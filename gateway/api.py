@@ -524,6 +524,7 @@ def create_app(
             if principal is None:
                 limiter.fail(client)
                 log.warning("auth failure from %s on the telemetry socket", client)
+                service.note_denied(f"unauthenticated ({client})", "WS /ws/telemetry", "bad token")
                 await ws.close(code=WS_CLOSE_UNAUTHENTICATED, reason="invalid token")
                 return
         await ws.accept()
@@ -540,6 +541,9 @@ def create_app(
             if principal is None:
                 limiter.fail(client)
                 log.warning("auth failure from %s on the telemetry socket", client)
+                service.note_denied(
+                    f"unauthenticated ({client})", "WS /ws/telemetry", "invalid or missing token"
+                )
                 with contextlib.suppress(Exception):
                     await ws.send_json({"type": "error", "detail": "invalid or missing token"})
                     await ws.close(code=WS_CLOSE_UNAUTHENTICATED, reason="invalid token")
