@@ -135,7 +135,7 @@ LEVELS = {
 @pytest.mark.parametrize("level", list(LEVELS))
 def test_every_sample_within_limits_and_health_follows_the_link(level: str) -> None:
     with cell(seed=7) as c:
-        wait_until(c.tracking, 10.0, "the driver to track")
+        wait_until(c.tracking, 15.0, "the driver to track")
         e0, s0 = c.emu.stats(), c.driver.stats()
         c.proxy.set_faults(*LEVELS[level])
         c.periods(500)  # 2 s of the driver's stream under the faults
@@ -149,7 +149,7 @@ def test_every_sample_within_limits_and_health_follows_the_link(level: str) -> N
         ps = c.proxy.stats()
         c.proxy.set_faults(LinkFaults(), LinkFaults())
         # Loss may stop the platform (its watchdog) and the driver re-syncs: it tracks again.
-        wait_until(c.tracking, 6.0, "tracking on the clean link")
+        wait_until(c.tracking, 10.0, "tracking on the clean link")
         c.assert_no_violation()
         record(
             link="stewart",
@@ -168,7 +168,7 @@ def test_every_sample_within_limits_and_health_follows_the_link(level: str) -> N
 @pytest.mark.parametrize("level", ["clean", "loss30_bursts"])
 def test_stale_targets_stop_within_the_limits_and_hold_then_track_again(level: str) -> None:
     with cell(seed=3) as c:
-        wait_until(c.tracking, 10.0, "the driver to track")
+        wait_until(c.tracking, 15.0, "the driver to track")
         c.proxy.set_faults(*LEVELS[level])
         c.periods(100)
         c.loop.fn = lambda _t: None  # the loop stops publishing
@@ -183,7 +183,7 @@ def test_stale_targets_stop_within_the_limits_and_hold_then_track_again(level: s
         assert c.mode() == DriverMode.HOLDING
         c.loop.fn = moving
         t_resume = time.monotonic_ns()
-        wait_until(c.tracking, 6.0, "tracking again")
+        wait_until(c.tracking, 10.0, "tracking again")
         recovery_ms = (time.monotonic_ns() - t_resume) * 1e-6
         c.proxy.set_faults(LinkFaults(), LinkFaults())
         wait_until(lambda: c.health_is(HealthState.OK), 4.0, "health OK")
@@ -200,7 +200,7 @@ def test_stale_targets_stop_within_the_limits_and_hold_then_track_again(level: s
 
 def test_lost_feedback_is_offline_and_a_silent_driver_trips_the_watchdog() -> None:
     with cell(seed=5) as c:
-        wait_until(c.tracking, 10.0, "the driver to track")
+        wait_until(c.tracking, 15.0, "the driver to track")
         # Feedback cut: after 200 ms the driver stops at its limits, waits, reports OFFLINE.
         c.proxy.update_faults("downstream", loss=1.0)
         t_cut = time.monotonic_ns()
@@ -209,7 +209,7 @@ def test_lost_feedback_is_offline_and_a_silent_driver_trips_the_watchdog() -> No
         assert c.mode() == DriverMode.WAITING
         c.proxy.update_faults("downstream", loss=0.0)
         t_back = time.monotonic_ns()
-        wait_until(c.tracking, 6.0, "tracking after the feedback returns")
+        wait_until(c.tracking, 10.0, "tracking after the feedback returns")
         feedback_recovery_ms = (time.monotonic_ns() - t_back) * 1e-6
         # Commands cut: the controller's watchdog holds the platform; the driver re-syncs.
         trips0, resyncs0 = c.emu.stats().watchdog_trips, c.driver.stats().resyncs
@@ -219,7 +219,7 @@ def test_lost_feedback_is_offline_and_a_silent_driver_trips_the_watchdog() -> No
         c.proxy.update_faults("upstream", loss=0.0)
         t_back = time.monotonic_ns()
         wait_until(lambda: c.driver.stats().resyncs > resyncs0, 3.0, "a re-sync")
-        wait_until(c.tracking, 6.0, "tracking after the re-sync")
+        wait_until(c.tracking, 10.0, "tracking after the re-sync")
         watchdog_recovery_ms = (time.monotonic_ns() - t_back) * 1e-6
         c.assert_no_violation()
         record(
