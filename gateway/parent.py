@@ -28,8 +28,13 @@ ENV = "HILGW_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
 
 
+_expected: list[int] = []  # set by follow_parent(parent_pid=...) for a process not started so
+
+
 def expected_parent() -> int | None:
     """The supervisor's pid this process was started by (None: not supervised)."""
+    if _expected:
+        return _expected[0]
     raw = os.environ.get(ENV, "")
     return int(raw) if raw.isdigit() else None
 
@@ -59,8 +64,16 @@ def _poll_parent(sig: int, period_s: float) -> None:
             return
 
 
-def follow_parent(sig: int = signal.SIGTERM, period_s: float = 0.1) -> bool:
-    """Have ``sig`` delivered when the supervisor dies; False when not supervised."""
+def follow_parent(
+    sig: int = signal.SIGTERM, period_s: float = 0.1, parent_pid: int | None = None
+) -> bool:
+    """Have ``sig`` delivered when the supervisor dies; False when not supervised.
+
+    ``parent_pid``: follow this parent instead of ``HILGW_PARENT_PID`` (e.g. a worker
+    process of a child, which inherits the variable but not the parent it names).
+    """
+    if parent_pid is not None:
+        _expected[:] = [parent_pid]
     if expected_parent() is None:
         return False
     if not _prctl_pdeathsig(sig):

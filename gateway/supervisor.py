@@ -9,7 +9,8 @@ Processes (each its own OS process, joined over Zenoh; see ARCHITECTURE.md):
 * ``loop``    ``hilgw loop``
 
 Start order: the drivers (the EGM and HSP servers must answer the controllers'
-first datagrams), the emulated cell, the loop. Stop order is the
+first datagrams), then, once each driver holds its liveliness token (it is
+listening; at most ``driver_wait_s``), the emulated cell and the loop. Stop order is the
 reverse of what moves things: first the loop is told to abort and stopped
 (the drivers then see stale targets and hold), then the drivers (which ramp
 down and hold / park on SIGTERM), then the emulated cell. A process that
@@ -177,6 +178,10 @@ class Supervisor:
         # gateway must not leave the loop flying and the drivers streaming unsupervised.
         env[PARENT_ENV] = str(os.getpid())
         for c in self.children:
+            if c.name in ("cell", "loop"):
+                # The emulated robot gives up after its EGM CommTimeout (1 s) without a
+                # driver: on a loaded host a driver may take seconds to import and bind.
+                self._wait_drivers(self.driver_wait_s)
             c.log_path = self.log_dir / f"{c.name}.log"
             out = c.log_path.open("ab")
             c.proc = subprocess.Popen(
@@ -193,6 +198,21 @@ class Supervisor:
             log.info("started %s (pid %d), log %s", c.name, c.proc.pid, c.log_path)
         self._watcher = threading.Thread(target=self._watch, name="supervisor", daemon=True)
         self._watcher.start()
+
+    # How long start() waits for the drivers' liveliness (they are listening) before it
+    # starts the emulated cell and the loop anyway.
+    driver_wait_s: float = 30.0
+
+    def _wait_drivers(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        drivers = [c for c in self.children if c.name in ("egm", "stewart", "mavlink")]
+        while time.monotonic() < deadline:
+            with self._lock:
+                pending = [c.name for c in drivers if c.running and not c.alive]
+            if not pending:
+                return
+            time.sleep(0.05)
+        log.warning("drivers not alive after %.0f s: %s; starting the rest", timeout_s, pending)
 
     def on_alive(self, key: str, alive: bool) -> None:
         token = key.rsplit("/", 1)[-1]
