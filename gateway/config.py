@@ -151,6 +151,10 @@ class LoopSection(_Model):
     # drivers have held since their own 20 ms staleness limit).
     overrun_abort: int = Field(50, ge=1)
     ideal_sensors: bool = False  # fly on the vehicle model's truth (no estimator)
+    # A flight on the cell's sensors flies where its estimate says: the reachability check
+    # before arming covers the nominal path shifted by ± this (world metres) along each
+    # world axis too (GPS-level navigation error), not the nominal path alone.
+    nav_margin_m: float = Field(1.0, ge=0.0, le=10.0)
 
 
 class RobotSection(_Model):

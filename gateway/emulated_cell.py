@@ -47,6 +47,7 @@ def cell_sensor_params(k: float) -> dict[str, Any]:
             accel_noise_density=imu.accel_noise_density * k,
             accel_bias_sigma_mps2=imu.accel_bias_sigma_mps2 * k,
             accel_bias_walk=imu.accel_bias_walk * k,
+            interval_mean_accel=True,  # the robot's motion is stepwise (see ImuParams)
         ),
         "gps": replace(
             gps,

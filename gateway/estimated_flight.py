@@ -23,7 +23,7 @@ after touchdown, 3 s into HOLD, or at the scenario's ``duration_s``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -100,7 +100,7 @@ class EstimatedFlight:
         self,
         t: float,
         now_ns: int,
-        R_CH: np.ndarray,
+        head_attitude: Callable[[int], np.ndarray],
         imu: Sequence[ImuSample],
         gps: Sequence[GpsFix],
         baro: Sequence[BaroSample],
@@ -108,7 +108,8 @@ class EstimatedFlight:
         landing: Sequence[LandingTargetFix],
     ) -> list[MissionEvent]:
         """One period from scenario time ``t`` (s); ``now_ns`` the gateway clock. Returns the
-        flight computer's events. Samples are in the cell frame, as the drivers publish them."""
+        flight computer's events. Samples are in the cell frame, as the drivers publish them;
+        ``head_attitude(stamp_ns)`` is the head's R_CH at an IMU sample's stamp."""
         m = self.mapper
         x = self.x
         airframe = (
@@ -117,7 +118,7 @@ class EstimatedFlight:
         )
         out = self.fc.step(
             now_ns * 1e-9,
-            [m.imu(s, R_CH) for s in imu],
+            [m.imu(s, head_attitude(s.stamp_ns)) for s in imu],
             [m.gps(s) for s in gps],
             [m.baro(s) for s in baro],
             [m.landing(s) for s in landing],

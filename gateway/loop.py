@@ -151,7 +151,11 @@ _GEOMETRY_CACHE: dict[str, CellGeometry] = {}
 
 
 def _check_worker_init() -> None:
-    """The check process runs at normal priority (it inherits the loop's SCHED_FIFO)."""
+    """The check process runs at normal priority (it inherits the loop's SCHED_FIFO) and
+    ends with the loop (a SIGKILLed loop must not leave it behind)."""
+    from gateway.parent import follow_parent
+
+    follow_parent(parent_pid=os.getppid())
     with contextlib.suppress(AttributeError, OSError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     with contextlib.suppress(OSError):
@@ -173,7 +177,36 @@ def check_job(
         geom.mapping, geom.new_ik(), geom.platform, t, XB, XD, geom.allocation, strict=False
     )
     q_start = np.array(check.q_robot[0]) if check.ok else None
-    return ("" if check.ok else check.summary()), q_start, np.array(check.platform_lengths_m[0])
+    lengths = np.array(check.platform_lengths_m[0])
+    if not check.ok:
+        return check.summary(), q_start, lengths
+    margin = CellConfig.model_validate_json(cfg_json).loop.nav_margin_m if spec else 0.0
+    if margin > 0.0:
+        # The estimated flight deviates from the nominal by its navigation error: the
+        # robot must reach the path shifted by ±margin along each world axis as well.
+        for axis, name in enumerate("xyz"):
+            for sign in (1.0, -1.0):
+                shifted = XB.copy()
+                shifted[:, axis, 3] += sign * margin
+                c = check_scenario(
+                    geom.mapping,
+                    geom.new_ik(),
+                    geom.platform,
+                    t,
+                    shifted,
+                    XD,
+                    geom.allocation,
+                    strict=False,
+                )
+                if not c.ok:
+                    return (
+                        f"the path shifted by {sign * margin:+.2f} m in world {name} (the "
+                        f"navigation margin loop.nav_margin_m of a flight on the cell's "
+                        f"sensors) fails: {c.summary()}",
+                        q_start,
+                        lengths,
+                    )
+    return "", q_start, lengths
 
 
 def _deck_pose(scenario: FlightScenario, t: float) -> np.ndarray:
@@ -337,6 +370,9 @@ class CellLoop:
         self.allocator = DeckAllocator(geom)
         k = self.keys
         self.robot_fb = bus.latest(k.robot_feedback, RobotFeedback)
+        # The robot's recent feedback: the head's attitude at each IMU sample's stamp.
+        self._fb_hist: deque[RobotFeedback] = deque(maxlen=128)
+        bus.subscribe(k.robot_feedback, RobotFeedback, _appender(self._fb_hist))
         self.stewart_fb = bus.latest(k.stewart_feedback, StewartFeedback)
         self._commands: deque[MissionCommand] = deque(maxlen=64)
         bus.subscribe(k.mission_command, MissionCommand, lambda m, _t: self._commands.append(m))
@@ -544,12 +580,31 @@ class CellLoop:
             out.append(q.popleft())
         return out
 
-    def _head_attitude(self) -> np.ndarray:
-        """R_CH of the sensor head now, from the robot's measured joints (forward kinematics)."""
-        fb = self.robot_fb.message
-        if fb is None:
+    def _head_attitude(self, stamp_ns: int) -> np.ndarray:
+        """R_CH of the sensor head at ``stamp_ns``: the robot's measured joints interpolated
+        between the two feedback messages around it (held beyond the newest), then forward
+        kinematics. On a cell at scale s an attitude error δ maps to an error of
+        g·(1/s − 1)·δ in the vehicle's specific force (gateway/sensor_mapping.py), so the
+        attitude must be the one at the sample's instant, not the newest."""
+        hist = tuple(self._fb_hist)  # one copy: the bus thread appends to the deque
+        if not hist:
             return np.asarray(self.geom.robot_config.X_CR)[:3, :3]
-        X_RH = self.ik.robot.fk_head(self._measured_q(fb))
+        after = None
+        before = hist[0]
+        for fb in reversed(hist):
+            if fb.stamp_ns <= stamp_ns:
+                before = fb
+                break
+            after = fb
+        q = self._measured_q(before)
+        if (
+            after is not None
+            and after.stamp_ns > before.stamp_ns >= 0
+            and stamp_ns > before.stamp_ns
+        ):
+            w = (stamp_ns - before.stamp_ns) / (after.stamp_ns - before.stamp_ns)
+            q = q + w * (self._measured_q(after) - q)
+        X_RH = self.ik.robot.fk_head(q)
         return np.asarray(self.geom.robot_config.X_CR @ X_RH)[:3, :3]
 
     def _measured_q(self, fb: RobotFeedback) -> np.ndarray:
@@ -633,13 +688,12 @@ class CellLoop:
         assert flight is not None and sc is not None and self.ik_state is not None
         if isinstance(flight, EstimatedFlight):
             samples = {name: self._drain(name) for name in self._sensors}
-            R_CH = self._head_attitude()
             for i in range(steps):
                 batch = samples if i == 0 else _NO_SAMPLES
                 for ev in flight.step(
                     self.t_s,
                     self._stamp_ns - (steps - 1 - i) * round(self.dt * 1e9),
-                    R_CH,
+                    self._head_attitude,
                     batch["imu"],
                     batch["gps"],
                     batch["baro"],

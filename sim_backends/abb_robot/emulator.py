@@ -28,8 +28,10 @@ Python API (the emulated cell reads the joints as the physical truth)::
 
 Before the first sensor datagram the reference is the position at motion
 start (the robot stands). A missed cycle deadline (the host stalled) is
-skipped and counted (``overruns``); the motion law always integrates the
-nominal cycle.
+counted (``overruns``) and no EgmRobot is sent for it, but the motion law
+integrates every elapsed cycle (at most ``max_catch_up`` at once): a robot's
+axes keep moving in real time whatever its controller's host does, and the
+sensor head's emulated IMU must see positions consistent with the speeds.
 """
 
 from __future__ import annotations
@@ -431,12 +433,11 @@ class EmulatedRobot:
             while not self._stop.is_set():
                 now = self.clock()
                 if now >= next_ns:
-                    self._cycle(now)
-                    next_ns += period_ns
-                    if next_ns <= now:  # the host stalled: skip the missed slots
-                        missed = (now - next_ns) // period_ns + 1
+                    missed = (now - next_ns) // period_ns  # the host stalled: slots missed
+                    if missed:
                         self._counts["overruns"] += missed
-                        next_ns += missed * period_ns
+                    self._cycle(now, 1 + min(missed, self.max_catch_up))
+                    next_ns += (missed + 1) * period_ns
                 now = self.clock()
                 while self._sends and self._sends[0].at_ns <= now:
                     self._transmit(heapq.heappop(self._sends))
@@ -520,7 +521,10 @@ class EmulatedRobot:
         return ref, v_ref
 
     # --- one controller cycle ----------------------------------------------------------------
-    def _cycle(self, now: int) -> None:
+    max_catch_up = 25  # motion-law cycles integrated at once after a stall (100 ms at 4 ms)
+
+    def _cycle(self, now: int, steps: int = 1) -> None:
+        """One controller cycle at ``now``; the motion law integrates ``steps`` periods."""
         while self._commands:
             self._commands.popleft()(now)
         dt = self.config.period_s
@@ -539,9 +543,12 @@ class EmulatedRobot:
                 running = False
         if running:
             ramp = ramp_factor((now - self._motion_t0) * 1e-9, p.ramp_in_s)
-            self._x, self._v = self._law.step(self._x, self._v, self._ref, self._v_ref, ramp, dt)
+            for _ in range(steps):
+                self._x, self._v = self._law.step(
+                    self._x, self._v, self._ref, self._v_ref, ramp, dt
+                )
             if self._law.converged(self._x, self._ref):
-                self._conv_s += dt
+                self._conv_s += steps * dt
             else:
                 self._conv_s = 0.0
             premature = self._faults.premature_convergence_s

@@ -77,6 +77,12 @@ class ImuParams:
     accel_bias_walk: float = 1e-4  # m/s²/√s (bias random walk)
     gyro_bias_walk: float = 1e-5  # rad/s/√s
     temperature_c: float = 35.0  # a flight controller runs warm
+    # Output the mean acceleration over each sample interval, from the truth's velocity
+    # (what an IMU's delta-velocity integration gives), instead of the instantaneous
+    # acceleration. Needed when the truth is piecewise (a robot's discrete motion updates):
+    # sampling a stepwise acceleration at its own instants does not integrate back to the
+    # velocity, and a scaled cell multiplies that error by 1/scale.
+    interval_mean_accel: bool = False
 
     def __post_init__(self) -> None:
         if not 10.0 <= self.rate_hz <= 2000.0:
@@ -102,6 +108,7 @@ class ImuModel:
         self.gyro_bias_rad_s = _gauss3(rng, p.gyro_bias_sigma_rad_s)
         self._sigma_a = p.accel_noise_density * math.sqrt(p.rate_hz)
         self._sigma_g = p.gyro_noise_density * math.sqrt(p.rate_hz)
+        self._v_prev: Vec3 | None = None
 
     def sample(self, truth: TruthState, dt_s: float) -> tuple[Vec3, Vec3]:
         p, rng = self.params, self._rng
@@ -109,6 +116,11 @@ class ImuModel:
         self.accel_bias_mps2 = _add(self.accel_bias_mps2, _gauss3(rng, p.accel_bias_walk * sq))
         self.gyro_bias_rad_s = _add(self.gyro_bias_rad_s, _gauss3(rng, p.gyro_bias_walk * sq))
         a = truth.a_WH_mps2
+        if p.interval_mean_accel:
+            v, v0 = truth.v_WH_mps, self._v_prev
+            self._v_prev = v
+            if v0 is not None and dt_s > 0.0:
+                a = ((v[0] - v0[0]) / dt_s, (v[1] - v0[1]) / dt_s, (v[2] - v0[2]) / dt_s)
         f_W = (a[0], a[1], a[2] + GRAVITY_MPS2)
         f_H = q_rotate(q_conj(truth.q_WH), f_W)
         accel = _add(_add(f_H, self.accel_bias_mps2), _gauss3(rng, self._sigma_a))
