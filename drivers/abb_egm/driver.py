@@ -11,9 +11,12 @@ Lifecycle (``hilmsg.lifecycle``):
   waits (bounded) for the hold, is idempotent and never raises.
 * ``close()`` deactivates, stops the thread and releases the socket.
 
-Before its first valid target the driver holds; on a missed deadline of the
-application (targets stale for ``stale_after_s``) it holds the measured
-position; it never waits for the application. Targets arrive through
+Before its first valid target the driver holds the measured position. On a
+missed deadline of the application (targets stale for ``stale_after_s``), a
+hold request or a refused target it brings the commanded motion to rest
+within each axis's acceleration limit (the stop distance ``v²/2a`` beyond the
+last command, no more) and then holds that rest position with zero speed; it
+never waits for the application (``streamer.py``: RAMP_OUT). Targets arrive through
 :meth:`EgmDriver.submit` from any thread (the bus subscription's): it only
 stores the newest and wakes the endpoint thread, which checks it against the
 limits and the targets before it and encodes it at once, between datagrams.
@@ -714,6 +717,9 @@ class EgmDriver:
         if self._enabled and self.streamer.phase is Phase.HOLD:
             cmd = self._cmd
             problems.append(f"holding: {cmd.reason if cmd else 'no command yet'}")
+        elif self._enabled and self.streamer.phase is Phase.RAMP_OUT:
+            cmd = self._cmd
+            problems.append(f"stopping: {cmd.reason if cmd else 'no command yet'}")
         if problems:
             return HealthState.DEGRADED, "; ".join(problems)
         return HealthState.OK, f"session {link.session}, {self.streamer.phase.name.lower()}"

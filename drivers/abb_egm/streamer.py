@@ -4,15 +4,26 @@ One :meth:`step` per robot datagram, with the arrival time, the measured
 position and the newest target handed in. Phases::
 
     HOLD ──fresh valid target, enabled──► RAMP_IN ──ramp done──► STREAM
-      ▲  ◄──stale / refused / hold──────────┴───────────────────────┘
-      │                                      │ disabled (deactivate)
-      └────────────ramp done──── RAMP_OUT ◄──┘
+      ▲  ▲                                 ▲ │                       │
+      │  │                    fresh target │ │ stale / refused / hold / disabled
+      │  └──at rest──── RAMP_OUT ──────────┘ ◄───────────────────────┘
+      └──guard trip, new session, motion start (from any phase)
 
-* **HOLD**: the measured position latched on entry, zero speed. This is the
-  output before the first valid target, after a new session or motion start,
-  when targets go stale (none fresh for ``stale_after_s``), when the loop asks
-  for ``hold``, and when a target or a command is refused. A moving reference
-  is never replayed.
+* **HOLD**: zero speed at a fixed position: the measured one (latched on entry)
+  before the first valid target, after a new session or motion start, and when
+  the guard refuses a command; the rest position of a stop otherwise (the last
+  command when nothing was moving). A moving reference is never replayed.
+* **RAMP_OUT** (a stop): when targets go stale (none fresh for
+  ``stale_after_s``), the loop asks for ``hold``, a target is refused, or the
+  driver is deactivated while moving. From the last command, at the instant it
+  was sent, each component moves on at the rate of the last two commands
+  (clamped to the speed limits) decelerating linearly at its own acceleration
+  limit (joint mode: each axis, the track included; pose mode: the tool's
+  linear speed, its rotation in the same time, the track): it rests ``v/a``
+  later, ``v²/2a`` beyond the last command (no farther; within the position
+  range less its margin). The speed reference decays the same way from the
+  last one sent. Then HOLD at the rest position. A fresh target during a stop
+  starts RAMP_IN from the stopping motion (joint mode; pose mode stops first).
 * **RAMP_IN**: joint mode: a pursuit of the (moving) target from the held
   position, per axis, at most the speed and acceleration a streamed target may
   have (the stream checks' limits and tolerances), braking so as to arrive at
@@ -20,18 +31,18 @@ position and the newest target handed in. Phases::
   at least ``ramp_s``. Pose mode: a smoothstep blend of at least ``ramp_s``,
   long enough that it uses at most half of each axis's speed limit.
 * **STREAM**: the newest target, advanced along its speed feed-forward by its
-  age (at most ``extrapolate_s``), with the feed-forward if enabled.
-* **RAMP_OUT**: on deactivation, the last commanded velocity decays linearly
-  to zero at the acceleration limit, then HOLD at the end point.
+  age (at most ``extrapolate_s``), with the feed-forward if enabled. So from
+  the last target to rest a stale stream travels at most
+  ``v·extrapolate_s + v²/2a`` per axis.
 
-Checks, each refusing the target (nothing of it is sent; HOLD instead):
+Checks, each refusing the target (nothing of it is sent; a stop instead):
 finite values, the loop's ``UNREACHABLE`` verdict, position limits with
 margin, feed-forward speed, and speed and acceleration of the target stream
 against the previous accepted targets (by their stamps). A refusal clears that
 history: if the stream stays where it jumped to, the next targets pass and
-are reached by a ramp from the held position. Every non-HOLD
-command is then guarded once more before it leaves: position limits and the
-step from the previous command against speed × elapsed time × ``guard_slack``
+are reached by a ramp from the held position. Every non-HOLD command (and
+the end of a stop) is then guarded once more before it leaves: position
+limits and the step from the previous command against speed × elapsed time × ``guard_slack``
 (the slack absorbs a loop at the robot's rate being sampled with jitter: up to
 two target steps can fall into one robot cycle).
 """
@@ -148,7 +159,12 @@ class _Streamer(ABC):
         self._ramp_from: Vector = ()
         self._ramp_t0 = 0
         self._ramp_T = 0.0
-        self._out_rate: Vector = ()
+        self._last_xd: Vector | None = None  # the speed reference of the last command
+        self._out_rate: Vector = ()  # a stop: the commanded motion's rate when it started
+        self._out_T: Vector = ()  # per component: its time to stop at its acceleration limit
+        self._out_ref: Vector = ()  # the speed reference when the stop started
+        self._out_ref_T: Vector = ()
+        self._out_v: Vector = ()  # the stop's rate now (a ramp in continues from it)
         self._pursuit_v: Vector = ()
         self._pursuit_t0 = -1
         self._delay_ns: int | None = None
@@ -191,6 +207,7 @@ class _Streamer(ABC):
         self._taken = None
         self._refusal = ""
         self._last = None
+        self._last_xd = None
         self._prev = None
 
     def step(
@@ -203,25 +220,35 @@ class _Streamer(ABC):
         cur = self._current
         why = self._why(now_ns)
 
-        if not enabled:
+        if not enabled or why:
+            # Deactivated, or the targets cannot be streamed (stale, hold requested,
+            # refused): the commanded motion comes to rest within the limits. A stop
+            # under way goes on (whatever the reason, until a fresh target).
             if self.phase in (Phase.RAMP_IN, Phase.STREAM):
-                self._start_ramp_out(now_ns)
-        elif why:
-            if self.phase in (Phase.RAMP_IN, Phase.STREAM, Phase.RAMP_OUT):
-                if why == "stale target":
+                if enabled and why == "stale target":
                     self.stale_holds += 1
-                self._enter_hold(measured)
-        elif self.phase in (Phase.HOLD, Phase.RAMP_OUT):
+                self._start_ramp_out(measured)
+        elif self.phase is Phase.HOLD or (
+            self.phase is Phase.RAMP_OUT and self._ramp_in_while_stopping
+        ):
             assert cur is not None
-            start = self._hold if self.phase is Phase.HOLD else self._last_x(measured)
+            stopping = self.phase is Phase.RAMP_OUT
+            start = self._last_x(measured) if stopping else self._hold
             assert start is not None
             self._ramp_from = start
             self._ramp_t0 = now_ns
             self._ramp_T = max(self.config.ramp_s, self._ramp_in_time(start, cur.x))
+            if stopping and len(self._out_v) == len(self._zero_rate()):
+                # The pursuit starts from the stopping motion, not from rest: no speed step.
+                self._pursuit_t0 = now_ns
+                self._pursuit_v = self._out_v
             self.phase = Phase.RAMP_IN
 
+        stopping = self.phase is Phase.RAMP_OUT
         cmd = self._command(now_ns, cur, "inactive" if not enabled else why)
-        if cmd.phase is not Phase.HOLD:
+        # The end of a stop is guarded too: it may not jump (after the robot's own datagrams
+        # were missing, the stop's course may be far from the last command: hold instead).
+        if cmd.phase is not Phase.HOLD or stopping:
             try:
                 self._guard(cmd, now_ns)
             except SafetyError as exc:
@@ -230,6 +257,7 @@ class _Streamer(ABC):
                 self._enter_hold(measured)
                 cmd = self._hold_command(f"guard: {exc}")
         self._prev, self._last = self._last, (cmd.x, now_ns)
+        self._last_xd = cmd.xd
         return cmd
 
     def quick(self, now_ns: int, target: Setpoint | None, enabled: bool) -> Command | None:
@@ -272,6 +300,7 @@ class _Streamer(ABC):
             except SafetyError:
                 return None  # step() trips the guard and holds, with the reason
             self._prev, self._last = self._last, (cmd.x, now_ns)
+            self._last_xd = cmd.xd
             return cmd
         if self.phase is Phase.HOLD:
             if (
@@ -285,6 +314,7 @@ class _Streamer(ABC):
                 return None  # would ramp in
             cmd = self._hold_command(why if enabled else "inactive")
             self._prev, self._last = self._last, (cmd.x, now_ns)
+            self._last_xd = cmd.xd
             return cmd
         return None
 
@@ -336,19 +366,59 @@ class _Streamer(ABC):
     def _last_x(self, measured: Vector) -> Vector:
         return self._last[0] if self._last is not None else self._clamp_hold(measured)
 
-    def _start_ramp_out(self, now_ns: int) -> None:
-        rate = self._zero_rate()
-        if self._last is not None and self._prev is not None:
-            dt = (self._last[1] - self._prev[1]) * 1e-9
+    # Ramp in from a stop under way (a pursuit that starts at the stop's rate); False: the
+    # stop ends first (pose mode's blend starts from rest).
+    _ramp_in_while_stopping = True
+
+    def _start_ramp_out(self, measured: Vector) -> None:
+        """Bring the commanded motion to rest within the acceleration limits (RAMP_OUT).
+
+        The stop continues the last command from the instant it was sent: its
+        position moves on at the rate of the last two commands (clamped to the
+        speed limits), each component decelerating linearly at its own
+        acceleration limit, so it comes to rest ``v²/2a`` beyond the last command
+        (no farther: a moving reference is never replayed). The speed reference
+        decays the same way from the last one sent. With nothing moving it holds
+        the last command at once.
+        """
+        last, prev = self._last, self._prev
+        zero = self._zero_rate()
+        rate = zero
+        if last is not None and prev is not None:
+            dt = (last[1] - prev[1]) * 1e-9
             if dt > 0:
-                rate = self._clamp_rate(self._rate(self._prev[0], self._last[0], dt))
-        start = self._last[0] if self._last is not None else self._hold
-        assert start is not None
-        self._ramp_from = start
-        self._out_rate = rate
-        self._ramp_t0 = now_ns
-        self._ramp_T = max(self.config.cycle_s, self._ramp_out_time(rate))
+                rate = self._clamp_rate(self._rate(prev[0], last[0], dt))
+        ref = zero
+        xd = self._last_xd
+        if self.config.speed_feedforward and xd is not None and len(xd) == len(zero):
+            ref = self._clamp_rate(xd)
+        if last is None or (not any(rate) and not any(ref)):
+            # Nothing moving: hold where the command is (unchanged; the measured position
+            # before any command).
+            self.phase = Phase.HOLD
+            self._hold = last[0] if last is not None else self._clamp_hold(measured)
+            return
+        self._ramp_from = last[0]
+        self._ramp_t0 = last[1]
+        self._out_rate, self._out_T = rate, self._ramp_out_times(rate)
+        self._out_ref, self._out_ref_T = ref, self._ramp_out_times(ref)
+        self._out_v = rate
         self.phase = Phase.RAMP_OUT
+
+    @staticmethod
+    def _decay(rate: Vector, times: Vector, t_s: float) -> tuple[Vector, Vector, bool]:
+        """Each component of ``rate`` decelerating linearly to 0 over its time, at ``t_s``.
+
+        Returns (displacement so far, rate now, all at rest).
+        """
+        disp, now = [], []
+        done = True
+        for r, T in zip(rate, times, strict=True):
+            tau = 1.0 if T <= 0.0 or t_s >= T else t_s / T
+            done = done and tau >= 1.0
+            disp.append(r * T * (tau - 0.5 * tau * tau))
+            now.append(r * (1.0 - tau))
+        return tuple(disp), tuple(now), done
 
     def _hold_command(self, reason: str) -> Command:
         assert self._hold is not None
@@ -359,17 +429,17 @@ class _Streamer(ABC):
         ff = self.config.speed_feedforward
         if self.phase is Phase.HOLD:
             return self._hold_command(why)
-        tau = (now_ns - self._ramp_t0) * 1e-9 / self._ramp_T if self._ramp_T > 0 else 1.0
         if self.phase is Phase.RAMP_OUT:
-            tau = min(1.0, tau)
-            dist = self._ramp_T * (tau - 0.5 * tau * tau)
-            x = self._advance(self._ramp_from, self._out_rate, dist)
-            if tau >= 1.0:
+            t_s = max(0.0, (now_ns - self._ramp_t0) * 1e-9)
+            disp, self._out_v, moved = self._decay(self._out_rate, self._out_T, t_s)
+            _, ref, refd = self._decay(self._out_ref, self._out_ref_T, t_s)
+            x = self._stop_point(self._ramp_from, disp)
+            if moved and refd:
                 self.phase = Phase.HOLD
                 self._hold = x
                 return self._hold_command(why)
-            xd = self._scale(self._out_rate, 1.0 - tau) if ff else None
-            return Command(x, xd, Phase.RAMP_OUT, why)
+            return Command(x, ref if ff else None, Phase.RAMP_OUT, why)
+        tau = (now_ns - self._ramp_t0) * 1e-9 / self._ramp_T if self._ramp_T > 0 else 1.0
         assert cur is not None
         target_xd = cur.xd if (ff and cur.xd is not None) else None
         if self.phase is Phase.RAMP_IN:
@@ -385,10 +455,10 @@ class _Streamer(ABC):
                 self.phase = Phase.STREAM
             else:
                 x = self._blend(self._ramp_from, cur.x, s)
-                xd = self._scale(target_xd, s) if target_xd is not None else None
-                if ff and xd is None:
-                    xd = self._zero_rate()
-                return Command(x, xd, Phase.RAMP_IN, "ramp in")
+                bxd = self._scale(target_xd, s) if target_xd is not None else None
+                if ff and bxd is None:
+                    bxd = self._zero_rate()
+                return Command(x, bxd, Phase.RAMP_IN, "ramp in")
         if ff and target_xd is None:
             target_xd = self._zero_rate()
         return Command(self._extrapolated(cur, now_ns), target_xd, Phase.STREAM, "")
@@ -437,7 +507,13 @@ class _Streamer(ABC):
     @abstractmethod
     def _ramp_in_time(self, a: Vector, b: Vector) -> float: ...
     @abstractmethod
-    def _ramp_out_time(self, rate: Vector) -> float: ...
+    def _ramp_out_times(self, rate: Vector) -> Vector:
+        """Per component of ``rate``: the time to bring it to 0 at its acceleration limit."""
+
+    @abstractmethod
+    def _stop_point(self, x: Vector, disp: Vector) -> Vector:
+        """``x`` moved by ``disp`` (a rate × 1 s), kept within the position limits."""
+
     @abstractmethod
     def _guard_position(self, x: Vector, strict: bool) -> None: ...
     @abstractmethod
@@ -605,8 +681,17 @@ class JointStreamer(_Streamer):
         xs = [min(max(v, lo_i), hi_i) for v, lo_i, hi_i in zip(xs, lo, hi, strict=True)]
         return tuple(xs), tuple(vs), arrived
 
-    def _ramp_out_time(self, rate: Vector) -> float:
-        return max(abs(r) / a for r, a in zip(rate, self._accel, strict=True))
+    def _ramp_out_times(self, rate: Vector) -> Vector:
+        # Each axis at its own limit: it stops in v/a over v²/2a, the least it can.
+        return tuple(abs(r) / a for r, a in zip(rate, self._accel, strict=True))
+
+    def _stop_point(self, x: Vector, disp: Vector) -> Vector:
+        # Within the range less its margin (the position limits come first), but never a
+        # jump: an axis already in the margin band (a ramp in from there) stays where it is.
+        return tuple(
+            min(max(v + d, min(lo, v)), max(hi, v))
+            for v, d, lo, hi in zip(x, disp, self._lo, self._hi, strict=True)
+        )
 
     def _guard_position(self, x: Vector, strict: bool) -> None:
         lo, hi = (self._lo, self._hi) if strict else (self._hard_lo, self._hard_hi)
@@ -755,9 +840,16 @@ class PoseStreamer(_Streamer):
         track = abs(b[7] - a[7]) / self._track_speed
         return 3.0 * max(lin, ang, track)
 
-    def _ramp_out_time(self, rate: Vector) -> float:
-        lin = math.sqrt(sum(v * v for v in rate[:3]))
-        return max(lin / self.limits.accel_mps2, abs(rate[6]) / self._track_accel)
+    _ramp_in_while_stopping = False
+
+    def _ramp_out_times(self, rate: Vector) -> Vector:
+        # The tool's linear speed at the linear limit, its rotation in the same time (one
+        # motion along its path; there is no angular acceleration limit), the track at its own.
+        lin = math.sqrt(sum(v * v for v in rate[:3])) / self.limits.accel_mps2
+        return (lin,) * 6 + (abs(rate[6]) / self._track_accel,)
+
+    def _stop_point(self, x: Vector, disp: Vector) -> Vector:
+        return self._advance(x, disp, 1.0)
 
     def _guard_position(self, x: Vector, strict: bool) -> None:
         self._check_pose(x, "command")

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.abb_egm.limits import JointLimits, PoseLimits
+from drivers.abb_egm.limits import JointLimits, PoseLimits, check_joint_rate
 from drivers.abb_egm.streamer import JointStreamer, Phase, PoseStreamer, Setpoint, StreamerConfig
 from hilmsg.errors import ConfigError
 
@@ -130,19 +130,25 @@ def test_a_late_target_is_extrapolated_along_its_speed_not_frozen():
     assert b.x[0] - a.x[0] == pytest.approx(v * 0.004, rel=1e-6)  # still moving, smoothly
 
 
-def test_stale_targets_hold_the_measured_position_with_zero_speed():
+def test_stale_targets_stop_the_motion_then_hold_with_zero_speed():
     s = streamer()
-    moving = [tuple(v + 0.0005 * i for v in MEASURED) for i in range(60)]
-    cmds, t = run(s, moving)
+    v = (0.125,) * 7  # 0.5 mrad (0.5 mm) per cycle on every axis, with its feed-forward
+    cmds = [
+        s.step(i * CYCLE, MEASURED, sp(x, i * CYCLE, i, xd=v), True)
+        for i, x in enumerate(tuple(m + 0.0005 * i for m in MEASURED) for i in range(60))
+    ]
     assert cmds[-1].phase is Phase.STREAM
-    robot_at = tuple(v + 0.02 for v in MEASURED)  # where the robot really is
-    last = sp(moving[-1], t - CYCLE, 59, xd=(0.1,) * 7)
-    held = [s.step(t + k * CYCLE, robot_at, last, True) for k in range(1, 20)]
+    t = 60 * CYCLE
+    robot_at = tuple(v + 0.02 for v in MEASURED)  # the measured position: not jumped to
+    last = sp(tuple(m + 0.0005 * 59 for m in MEASURED), t - CYCLE, 59, xd=v)
+    held = [s.step(t + k * CYCLE, robot_at, last, True) for k in range(60)]
+    stopping = [c for c in held if c.phase is Phase.RAMP_OUT]
     stale = [c for c in held if c.phase is Phase.HOLD]
-    assert stale and all(c.x == robot_at and c.xd == (0.0,) * 7 for c in stale)
-    assert stale[0].reason == "stale target" and s.stale_holds == 1
+    assert stopping and stale and held[-1].phase is Phase.HOLD
+    assert all(c.reason == "stale target" for c in stopping + stale) and s.stale_holds == 1
     # never a replay of the moving reference: the held command does not move
-    assert len({c.x for c in stale}) == 1
+    assert len({c.x for c in stale}) == 1 and all(c.xd == (0.0,) * 7 for c in stale)
+    assert stale[0].x != robot_at
 
 
 def test_loop_hold_request_and_unreachable_verdict():
@@ -196,7 +202,9 @@ def test_speed_feedforward_beyond_the_limit_is_refused_and_sent_when_valid():
     ok = s.step(t, MEASURED, sp(MEASURED, t, 500, xd=(0.1,) * 7), True)
     assert ok.phase is Phase.STREAM and ok.xd == (0.1,) * 7
     bad = s.step(t + CYCLE, MEASURED, sp(MEASURED, t + CYCLE, 501, xd=(5.0,) * 7), True)
-    assert bad.phase is Phase.HOLD and "speed feed-forward A1" in bad.reason
+    # Not sent: the speed reference sent before decays to zero within the acceleration limits.
+    assert bad.phase is not Phase.STREAM and "speed feed-forward A1" in bad.reason
+    assert all(0.0 <= v < 0.1 for v in bad.xd)
 
 
 def test_no_feedforward_when_disabled():
@@ -224,8 +232,11 @@ def test_deactivation_ramps_the_velocity_down_then_holds():
         out.append(s.step(t + k * CYCLE, MEASURED, None, False))
     ramp = [c for c in out if c.phase is Phase.RAMP_OUT]
     assert ramp and out[-1].phase is Phase.HOLD
-    speeds = [c.xd[0] for c in ramp]
-    assert speeds[0] == pytest.approx(v, rel=0.05)
+    # The stream sent no speed reference (none in the targets): the ramp sends none either.
+    assert all(c.xd == (0.0,) * 7 for c in out)
+    speeds = [(b.x[0] - a.x[0]) / 0.004 for a, b in itertools.pairwise([cmds[-1], *ramp])]
+    # The first: the last command's speed less half a cycle of deceleration (its mean).
+    assert speeds[0] == pytest.approx(v - 0.5 * LIM.accel[0] * 0.004, rel=1e-6)
     assert all(b <= a for a, b in itertools.pairwise(speeds))
     # The slowest axis to stop sets the ramp: the track, 0.2 m/s at 2 m/s² = 0.1 s.
     assert len(ramp) * 0.004 == pytest.approx(max(v / a for a in LIM.accel), abs=0.0081)
@@ -400,3 +411,176 @@ def test_targets_delivered_in_bursts_still_give_a_smooth_command():
     assert len(streamed) > 300 and s.guard_trips == 0
     steps = [b.x[0] - a.x[0] for a, b in itertools.pairwise(streamed)]
     assert max(abs(d - v * 0.004) for d in steps[50:]) < 0.25 * v * 0.004
+
+
+# --- stopping within the limits (stale targets, a hold request, a refused target) --------------
+
+START = (0.0, 0.2, -0.5, 0.0, 0.0, 0.0, 1.0)
+DIRECTION = (1.0, 1.0, -1.0, 1.0, 1.0, -1.0, 1.0)
+FAST = tuple(0.9 * v for v in LIM.speed)  # 90 % of every axis's speed, the track's too
+# Streamed targets reach FAST at 90 % of each axis's acceleration (a trajectory the checks pass).
+RISE = tuple(0.9 * a for a in LIM.accel)
+
+
+def fast_target(t_s: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Every axis accelerates at RISE to FAST, then cruises (position, speed)."""
+    x, v = [], []
+    for x0, d, vmax, a in zip(START, DIRECTION, FAST, RISE, strict=True):
+        t_a = vmax / a
+        if t_s <= t_a:
+            s, sd = 0.5 * a * t_s * t_s, a * t_s
+        else:
+            s, sd = 0.5 * a * t_a * t_a + vmax * (t_s - t_a), vmax
+        x.append(x0 + d * s)
+        v.append(d * sd)
+    return tuple(x), tuple(v)
+
+
+def assert_within_accel(cmds, limit=LIM.accel, what="command"):
+    """Each command's change of speed from the one before, by the driver's own check.
+
+    ``cmds``: (t_ns, Command) in order. The speed reference may change by at most
+    limit × elapsed; the speed the positions imply (over each interval) by at most
+    limit × the mean of the two intervals, as the stream check computes it.
+    """
+    tol = tuple(a * (1.0 + 1e-9) for a in limit)
+    worst = 0.0
+    for (t0, c0), (t1, c1), (t2, c2) in zip(cmds, cmds[1:], cmds[2:], strict=False):
+        h1, h2 = (t1 - t0) * 1e-9, (t2 - t1) * 1e-9
+        ref = [(b - a) / h2 for a, b in zip(c1.xd, c2.xd, strict=True)]
+        check_joint_rate(ref, tol, f"{what} speed reference change", "/s²")
+        v1 = [(b - a) / h1 for a, b in zip(c0.x, c1.x, strict=True)]
+        v2 = [(b - a) / h2 for a, b in zip(c1.x, c2.x, strict=True)]
+        acc = [(b - a) / (0.5 * (h1 + h2)) for a, b in zip(v1, v2, strict=True)]
+        check_joint_rate(acc, tol, f"{what} position acceleration", "/s²")
+        worst = max(worst, *(abs(r) / a for r, a in zip(ref + acc, limit + limit, strict=True)))
+    return worst
+
+
+def stream_fast_then_stop(how: str, lose_every: int = 0):
+    """Stream the fast trajectory for 0.6 s, then stop its targets ``how``; 1 s more.
+
+    Returns the streamer, every (t_ns, Command) from the last streamed command on and
+    that last streamed command's (t_ns, Command). ``lose_every``: no step for every
+    n-th robot cycle (its datagram lost) once the targets stop.
+    """
+    s = streamer(ramp_s=0.0)
+    cmds = []
+    measured = START
+    last = None
+    for i in range(400):
+        t = i * CYCLE
+        stopped = i >= 150
+        if not stopped:
+            x, v = fast_target(t * 1e-9)
+            last = sp(x, t, i, xd=v)
+        elif how == "hold":
+            if i == 150:
+                hold_x = last.x  # the loop's abort: hold requests at its last command
+            last = sp(hold_x, t, i, xd=(0.0,) * 7, hold=True)
+        elif how == "refused" and i == 150:
+            last = sp((math.nan, *last.x[1:]), t, i, xd=last.xd)
+        if stopped and lose_every and i % lose_every == 0:
+            continue
+        cmd = s.step(t, measured, last, True)
+        measured = cmd.x  # a robot that follows
+        cmds.append((t, cmd))
+    streamed = [k for k, (_t, c) in enumerate(cmds) if c.phase is Phase.STREAM]
+    assert streamed and streamed[-1] > 100, "the fast trajectory was streamed"
+    k = streamed[-1]
+    return s, cmds[k - 1 :], cmds[k]
+
+
+@pytest.mark.parametrize(
+    ("how", "reason", "lose_every"),
+    [
+        ("stale", "stale target", 0),
+        ("stale", "stale target", 3),  # a third of the robot's datagrams lost meanwhile
+        ("hold", "hold requested", 0),
+        ("refused", "refused: target: non-finite", 0),
+    ],
+)
+def test_stopping_a_fast_stream_decelerates_within_the_limits_then_holds(how, reason, lose_every):
+    s, tail, (t_last, last_stream) = stream_fast_then_stop(how, lose_every)
+    assert s.guard_trips == 0
+    # Every command from the last streamed one on changes speed within each axis's
+    # acceleration limit (the track's included): no one-cycle drop of the speed to zero.
+    assert_within_accel(tail)
+    stopping = [c for _t, c in tail if c.phase is Phase.RAMP_OUT]
+    assert stopping and all(c.reason.startswith(reason) for c in stopping)
+    # At rest: a hold of one position with zero speed, for the last 0.2 s at least.
+    end = [c for t, c in tail if t >= tail[-1][0] - 200 * MS]
+    assert all(c.phase is Phase.HOLD and c.xd == (0.0,) * 7 for c in end)
+    assert len({c.x for c in end}) == 1
+    rest = end[-1].x
+    # Stopping distance: from the last streamed command, each axis travels what its
+    # deceleration requires (v²/2a at the speed it had), no more, in its direction.
+    for i in range(7):
+        v, a = FAST[i], LIM.accel[i]
+        moved = (rest[i] - last_stream.x[i]) * DIRECTION[i]
+        assert moved == pytest.approx(v * v / (2 * a), rel=0.01), LIM.accel[i]
+    # It took as long as the slowest axis needs to stop (the track: 0.9 m/s at 2 m/s²).
+    t_rest = next(t for t, c in tail if c.phase is Phase.HOLD)
+    t_stop = max(v / a for v, a in zip(FAST, LIM.accel, strict=True))
+    assert t_stop <= (t_rest - t_last) * 1e-9 <= t_stop + 3 * 0.004
+    if how == "stale":
+        assert s.stale_holds == 1
+
+
+def test_targets_returning_during_the_stop_ramp_in_without_a_speed_step():
+    # The loop stalls for 60 ms at full speed: the driver starts to stop; then the
+    # targets return and the pursuit starts from the stopping motion, not from rest.
+    s = streamer(ramp_s=0.0)
+    cmds = []
+    measured = START
+    for i in range(260):
+        t = i * CYCLE
+        stalled = 150 <= i < 165
+        if not stalled:
+            x, v = fast_target(t * 1e-9)
+            last = sp(x, t, i, xd=v)
+        cmd = s.step(t, measured, last, True)
+        measured = cmd.x
+        cmds.append((t, cmd))
+    phases = [c.phase for _t, c in cmds]
+    assert Phase.RAMP_OUT in phases[150:170] and Phase.HOLD not in phases[150:]
+    assert phases[-1] is Phase.STREAM and s.guard_trips == 0
+    k = max(i for i in range(150) if phases[i] is Phase.STREAM)
+    # The ramp in may do what a streamed target may (the stream checks' tolerance).
+    ramp_in = tuple(a * (1 + LIM.accel_tolerance) for a in LIM.accel)
+    assert_within_accel(cmds[k - 1 :], ramp_in)
+
+
+def test_a_stream_at_rest_holds_where_it_is_at_once():
+    s = streamer()
+    cmds, t = run(s, [MEASURED] * 60)
+    assert cmds[-1].phase is Phase.STREAM
+    robot_at = tuple(v + 1e-4 for v in MEASURED)  # the robot still converging
+    last = sp(MEASURED, t - CYCLE, 59)
+    held = [s.step(t + k * CYCLE, robot_at, last, True) for k in range(1, 10)]
+    stale = [c for c in held if c.phase is not Phase.STREAM]
+    assert stale and all(c.phase is Phase.HOLD and c.reason == "stale target" for c in stale)
+    # Nothing was moving: the command does not change at all (no jump to the robot).
+    assert all(c.x == MEASURED and c.xd == (0.0,) * 7 for c in stale)
+
+
+def test_pose_mode_stops_within_the_linear_and_track_accelerations():
+    # Deactivated while the tool moves at 0.5 m/s along x and the track at 0.5 m/s.
+    pl = PoseLimits()
+    s = PoseStreamer(pl, LIM, StreamerConfig(ramp_s=0.1))
+    cmds = []
+    measured = POSE
+    for i in range(300):
+        t = i * CYCLE
+        k = max(0.0, i * 0.004 - 0.2)
+        x = (POSE[0] + 0.5 * k, *POSE[1:7], POSE[7] + 0.5 * k)
+        cmd = s.step(t, measured, sp(x, t, i), i < 120)
+        measured = cmd.x
+        cmds.append((t, cmd))
+    assert cmds[119][1].phase is Phase.STREAM and cmds[120][1].phase is Phase.RAMP_OUT
+    assert s.guard_trips == 0 and cmds[-1][1].phase is Phase.HOLD
+    xs = [c.x for _t, c in cmds[100:]]
+    for axis, a in ((0, pl.accel_mps2), (7, LIM.track_accel_mps2)):
+        speeds = [(b[axis] - p[axis]) / 0.004 for p, b in itertools.pairwise(xs)]
+        steps = [abs(b - p) / 0.004 for p, b in itertools.pairwise(speeds)]
+        assert max(steps) <= a * (1 + 1e-9), (axis, max(steps))
