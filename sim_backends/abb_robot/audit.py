@@ -14,10 +14,10 @@ stream. A hold (zero speed reference) may jump, but only to a position the
 controller itself reported in its last second of datagrams: the driver holds
 the measured position (the robot is already there).
 
-It also measures, without judging, the largest change of the speed reference
-between consecutive commands as an acceleration (``max_ff_accel_ratio``, in
-units of each axis's acceleration limit): a hold on stale targets sets the
-speed reference to zero at once.
+It also measures, without judging, the change of the speed reference between
+consecutive commands as an acceleration (in units of each axis's acceleration
+limit): the largest in ``max_ff_accel_ratio``, each command's in
+``ff_accel_log`` (the network-fault tests judge the driver's stops by it).
 """
 
 from __future__ import annotations
@@ -52,6 +52,11 @@ class CommandAudit:
         default_factory=lambda: deque(maxlen=50_000), repr=False
     )
     holds_at_reported: int = 0  # holds that jumped to a reported position (allowed)
+    # (seqno, largest |Δ speed ref| / (elapsed × accel limit) over the axes) per command
+    # after the first of its session, newest last
+    ff_accel_log: deque[tuple[int, float]] = field(
+        default_factory=lambda: deque(maxlen=50_000), repr=False
+    )
     _reported: deque[tuple[float, ...]] = field(
         default_factory=lambda: deque(maxlen=250), repr=False
     )
@@ -116,6 +121,7 @@ class CommandAudit:
             allowed_t = min(max(dt_s, gap * t), gap * 4 * t) * self.guard_slack
             is_hold = not any(xd[:n])
             jumped = False
+            accel_ratio = 0.0
             for i in range(n):
                 step = abs(x[i] - px[i])
                 bound = speed[i] * allowed_t
@@ -128,9 +134,11 @@ class CommandAudit:
                         f"{AXIS_NAMES[i]} moved {step:.6f} in {gap} command(s) "
                         f"({dt_s * 1e3:.0f} ms); the guard allows {bound:.6f}"
                     )
-                if gap == 1:
-                    acc = abs(xd[i] - pxd[i]) / max(dt_s, t)
-                    self.max_ff_accel_ratio = max(self.max_ff_accel_ratio, acc / lim.accel[i])
+                # Over lost commands too: the change over the whole elapsed time.
+                acc = abs(xd[i] - pxd[i]) / max(dt_s, gap * t)
+                accel_ratio = max(accel_ratio, acc / lim.accel[i])
+            self.max_ff_accel_ratio = max(self.max_ff_accel_ratio, accel_ratio)
+            self.ff_accel_log.append((dg.seqno, accel_ratio))
             self.holds_at_reported += jumped
         self._prev = (dg.seqno, dg.tm_ms, x, xd[:n])
         self.log.append((rx_ns, dg.seqno, x, xd[:n]))

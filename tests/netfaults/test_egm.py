@@ -7,7 +7,8 @@ seven-axis trajectory is fed to the driver every 4 ms as the loop does
 audits every command it receives (:mod:`sim_backends.abb_robot.audit`)
 against the limits the driver is configured with: none may break one, at any
 fault level. Hold, health and recovery are asserted as the driver specifies
-(``docs/egm/README.md``): a stale target (``stale_after_s``) holds; lost
+(``docs/egm/README.md``): a stale target (``stale_after_s``) brings the motion
+to rest within the acceleration limits, then holds; lost
 datagrams make the health DEGRADED in the period they happen and OK after;
 a silent robot is OFFLINE after ``offline_after_s``; a silent sensor raises
 the controller's CommTimeout (41822) and the driver's health is FAULT.
@@ -25,8 +26,9 @@ import pytest
 
 from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
 from drivers.abb_egm.limits import JointLimits
+from drivers.abb_egm.streamer import Phase
 from hilmsg.health import HealthState
-from hilmsg.robot import MciState
+from hilmsg.robot import MciState, RobotJointTarget
 from sim_backends.abb_robot.audit import CommandAudit
 from sim_backends.abb_robot.emulator import EmulatedRobot, RobotEmulatorConfig
 from sim_backends.netfault.proxy import LinkFaults, NetFaultProxy, ProxyConfig
@@ -36,13 +38,21 @@ from tests.netfaults.figures import record
 pytestmark = pytest.mark.integration
 
 LIMITS = JointLimits()
+HZ = 0.5
+AMP = (0.2, 0.1, 0.1, 0.0, 0.0, 0.0)  # rad
+AMP_TRACK = 0.15  # m
+# The longest a stop from the trajectory's top speeds takes at the acceleration limits
+# (the track: 0.47 m/s at 2 m/s², 0.24 s).
+STOP_S = max(
+    a * 2 * math.pi * HZ / lim for a, lim in zip((*AMP, AMP_TRACK), LIMITS.accel, strict=True)
+)
 
 
-def moving(hz: float = 0.5) -> Trajectory:
+def moving(hz: float = HZ) -> Trajectory:
     """Three joints and the track on sines at about half their speed limits."""
     w = 2 * math.pi * hz
-    amp = (0.2, 0.1, 0.1, 0.0, 0.0, 0.0)  # rad: A1 0.63 rad/s of 1.31, A2/A3 ~0.35 of 0.9
-    amp_track = 0.15  # m: 0.47 m/s of 1.0
+    amp = AMP  # rad: A1 0.63 rad/s of 1.31, A2/A3 ~0.35 of 0.9
+    amp_track = AMP_TRACK  # m: 0.47 m/s of 1.0
 
     def at(t: float) -> tuple[tuple[float, ...], float, tuple[float, ...], float]:
         s, c = math.sin(w * t), math.cos(w * t)
@@ -223,36 +233,89 @@ def _hold_started(audit: CommandAudit, after_ns: int) -> int | None:
     return None
 
 
+def _last_streamed(
+    log: list[tuple[int, int, tuple[float, ...], tuple[float, ...]]],
+    speeds: list[tuple[float, ...]],
+    after_ns: int,
+) -> int | None:
+    """Index in the audit log of the last command (after ``after_ns``) whose speed
+    reference is one of the targets' feed-forwards ``speeds``: the last streamed one."""
+    found = None
+    for k, (rx, _seq, _x, xd) in enumerate(log):
+        if rx >= after_ns and any(
+            all(abs(a - b) <= 1e-9 for a, b in zip(xd, v, strict=True)) for v in speeds
+        ):
+            found = k
+    return found
+
+
 @pytest.mark.parametrize("level", ["clean", "loss5_jitter2ms", "loss30_bursts"])
-def test_a_stalled_loop_holds_within_the_stale_time_and_ramps_back(level: str) -> None:
+def test_a_stalled_loop_stops_within_the_limits_holds_and_ramps_back(level: str) -> None:
     up, down = LEVELS[level]
     with cell(up, down, seed=3) as c:
         wait_for(c.streaming, 10.0, "the driver to stream")
         c.cycles(100)
         holds0 = c.driver.stats().stale_holds  # type: ignore[union-attr]
-        # The loop stalls for 200 ms: its targets go stale, the target moves on meanwhile.
-        stalled = {"on": True}
-        c.feeder.modify = lambda t: None if stalled["on"] else t
+        # The loop stalls: its targets go stale, the target moves on meanwhile.
+        stalled = {"on": False}
+        speeds: list[tuple[float, ...]] = []  # the feed-forward of every target sent
+
+        def stall(t: RobotJointTarget) -> RobotJointTarget | None:
+            if stalled["on"]:
+                return None
+            speeds.append((*t.qd_rad_s, t.track_speed_mps))
+            return t
+
+        c.feeder.modify = stall
+        c.cycles(10)
+        wait_for(c.streaming, 6.0, "streaming before the stall")
+        stalled["on"] = True
         t_stall = time.monotonic_ns()
         wait_for(
             lambda: (
                 c.driver.feedback is not None and c.driver.feedback.hold_reason == "stale target"
             ),
             2.0,
-            "a stale-target hold",
+            "a stale-target stop",
         )
         wait_for(
             lambda: c.health() is HealthState.DEGRADED and "stale" in c.driver.health().detail,
             2.0,
-            "DEGRADED: holding on a stale target",
+            "DEGRADED: stopping or holding on a stale target",
         )
+        wait_for(lambda: c.driver.phase is Phase.HOLD, 2.0, "at rest")
         c.cycles(25)
-        t_hold = _hold_started(c.audit, t_stall)
+        log = list(c.audit.log)
+        k = _last_streamed(log, list(speeds[-50:]), t_stall - 200_000_000)
+        assert k is not None and k + 1 < len(log), "the stream before the stall was audited"
+        t_stop = log[k + 1][0]
+        to_stop_ms = (t_stop - t_stall) * 1e-6
+        # The stop starts after stale_after_s (20 ms) plus delivery: a few cycles, plus a
+        # burst of lost commands on the 30 % level (8 cycles); room for a loaded CI host.
+        assert to_stop_ms <= (60.0 if level != "loss30_bursts" else 120.0), to_stop_ms
+        t_hold = _hold_started(c.audit, t_stop)
         assert t_hold is not None, "the robot received a hold"
         to_hold_ms = (t_hold - t_stall) * 1e-6
-        # stale_after_s (20 ms) plus delivery: a few cycles, plus a burst of lost commands
-        # on the 30 % level (8 cycles); room for a loaded CI host.
-        assert to_hold_ms <= (60.0 if level != "loss30_bursts" else 120.0), to_hold_ms
+        # At rest after the stop: at most the time the fastest axis needs at its limit.
+        assert to_hold_ms <= to_stop_ms + STOP_S * 1e3 + 20.0, (to_stop_ms, to_hold_ms)
+        # Every command from the last streamed one on changes its speed reference by at
+        # most each axis's acceleration limit × the time since the one before (the audit's
+        # measure): no one-cycle drop of the speed to zero.
+        ratios = dict(list(c.audit.ff_accel_log))
+        stop = [(seq, ratios.get(seq)) for _rx, seq, _x, _xd in log[k + 1 :]]
+        measured = [r for _seq, r in stop if r is not None]
+        assert measured, "commands of the stop were audited"
+        worst = max(measured)
+        assert worst <= 1.0 + 1e-9, f"speed reference changed at {worst:.2f} × the accel limit"
+        # It comes to rest where the deceleration from the last streamed speed ends: the
+        # stop distance v²/2a per axis (and a cycle of travel for timing), no farther.
+        x_last, v_last = log[k][2], log[k][3]
+        x_rest = next(e[2] for e in log if e[0] >= t_hold)
+        dist = [abs(b - a) for a, b in zip(x_last, x_rest, strict=True)]
+        bound = [v * v / (2 * a) for v, a in zip(v_last, LIMITS.accel, strict=True)]
+        slack = [abs(v) * 0.004 + 1e-6 for v in v_last]
+        assert all(d <= b + e for d, b, e in zip(dist, bound, slack, strict=True)), (dist, bound)
+        dist_ratio = max(d / b for d, b in zip(dist, bound, strict=True) if b > 1e-6)
         # While held the robot receives one fixed position and zero speed.
         held = [e for e in list(c.audit.log) if e[0] > t_hold]
         assert held and all(e[2] == held[0][2] and not any(e[3]) for e in held)
@@ -267,8 +330,11 @@ def test_a_stalled_loop_holds_within_the_stale_time_and_ramps_back(level: str) -
         record(
             link="egm",
             level=level,
-            event="loop stalled 200 ms",
+            event="loop stalled",
+            time_to_stop_ms=round(to_stop_ms, 1),
             time_to_hold_ms=round(to_hold_ms, 1),
+            stop_accel_ratio=round(worst, 3),
+            stop_distance_ratio=round(dist_ratio, 3),
             recovery_ms=round(recovery_ms, 1),
             hold_events=s.stale_holds - holds0,
             commands=c.audit.commands,
