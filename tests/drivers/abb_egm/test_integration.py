@@ -380,7 +380,9 @@ def test_bad_targets_are_refused_before_anything_is_sent():
             # driver reaches by a ramp from where the robot held: never by a jump.
             jumped = (Q0[0] + 0.3, *Q0[1:])
             feeder.modify = lambda t: replace(t, q_rad=jumped)
-            wait_for(lambda: "target speed A1" in r.driver.feedback.hold_reason, 5.0)
+            # The refusal shows in hold_reason for one cycle only (the next target passes):
+            # a poller starved on the loaded host misses it; last_refusal keeps it.
+            wait_for(lambda: "target speed A1" in r.driver.streamer.last_refusal, 5.0)
             refs = _references(r, 40)
             step = max(abs(b[0] - a[0]) for a, b in itertools.pairwise(refs))
             assert step <= LIMITS.speed_rad_s[0] * 0.004 * 2.0  # the guard's bound
