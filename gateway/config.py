@@ -155,6 +155,11 @@ class LoopSection(_Model):
     # before arming covers the nominal path shifted by ± this (world metres) along each
     # world axis too (GPS-level navigation error), not the nominal path alone.
     nav_margin_m: float = Field(1.0, ge=0.0, le=10.0)
+    # The robot reproduces the vehicle this much later (the report's robot lag, 10–20 ms
+    # on an IRB 7600 over EGM): the head's sensor samples are stamped that much earlier
+    # for the flight computer. Without it the camera's deck fixes, late by the robot's lag
+    # on top of their own latency, destabilise the hover over the deck.
+    head_lag_s: float = Field(0.015, ge=0.0, le=0.2)
 
 
 class RobotSection(_Model):

@@ -10,7 +10,8 @@ Each cycle::
 The inner attitude loop is closed on the simulated airframe's own attitude
 (``FlightComputer.step(airframe=...)``): the robot reproduces it with 10–50 ms
 of lag, which would destabilise that loop; navigation (position, velocity,
-the deck) runs on the sensors.
+the deck) runs on the sensors. Every sample describes the head, i.e. the vehicle
+``head_lag_s`` earlier (the robot's lag), and is stamped so.
 
 The deck the flight computer is told about comes from the scenario (the ship's
 own position report: its mean motion with the report's noise, at the report's
@@ -25,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from typing import TypeVar
 
 import numpy as np
 
@@ -54,6 +56,7 @@ class EstimatedFlight:
         dt_s: float,
         substeps: int,
         seed: int = 0,
+        head_lag_s: float = 0.0,
     ) -> None:
         real = realize(spec, seed)
         self.spec = spec
@@ -83,6 +86,9 @@ class EstimatedFlight:
         self._rep_err: Vec3 | None = None
         self._next_report = 0.0
         self._rep_seq = 0
+        # The head reproduces the vehicle this much later (the robot's lag): its samples
+        # describe the vehicle as it was then, and are stamped so.
+        self.head_lag_ns = round(head_lag_s * 1e9)
 
     def _report(self, t: float, now_ns: int) -> DeckReport | None:
         rep = self.spec.report
@@ -116,14 +122,15 @@ class EstimatedFlight:
             (float(x[Idx.PHI]), float(x[Idx.THETA]), float(x[Idx.PSI])),
             (float(x[Idx.P]), float(x[Idx.Q]), float(x[Idx.R])),
         )
+        lag = self.head_lag_ns
         out = self.fc.step(
             now_ns * 1e-9,
-            [m.imu(s, head_attitude(s.stamp_ns)) for s in imu],
-            [m.gps(s) for s in gps],
-            [m.baro(s) for s in baro],
-            [m.landing(s) for s in landing],
+            [_earlier(m.imu(s, head_attitude(s.stamp_ns)), lag) for s in imu],
+            [_earlier(m.gps(s), lag) for s in gps],
+            [_earlier(m.baro(s), lag) for s in baro],
+            [_earlier(m.landing(s), lag) for s in landing],
             self._report(t, now_ns),
-            [m.attitude(s) for s in attitude],
+            [_earlier(m.attitude(s), lag) for s in attitude],
             self.contact,
             airframe,
         )
@@ -169,3 +176,10 @@ class EstimatedFlight:
         if float(x[Idx.PZ]) - self.spec.mission.gear_height_m > z_surface:
             return False
         return max(abs(dx), abs(dy)) <= self.spec.deck.size_m
+
+
+_S = TypeVar("_S", ImuSample, GpsFix, BaroSample, AttitudeSample, LandingTargetFix)
+
+
+def _earlier(sample: _S, lag_ns: int) -> _S:
+    return sample if lag_ns == 0 else replace(sample, stamp_ns=sample.stamp_ns - lag_ns)

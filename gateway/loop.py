@@ -673,7 +673,13 @@ class CellLoop:
             self.flight = IdealFlight(sc, dt_world, substeps)
             first = Phase.APPROACH
         else:
-            self.flight = EstimatedFlight(self.prepared.spec, self.mapper, dt_world, substeps)
+            self.flight = EstimatedFlight(
+                self.prepared.spec,
+                self.mapper,
+                dt_world,
+                substeps,
+                head_lag_s=self.cfg.loop.head_lag_s,
+            )
             first = Phase.SEARCH
             for q in self._sensors.values():
                 q.clear()  # only what is measured from now on

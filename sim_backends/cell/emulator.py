@@ -70,6 +70,7 @@ class RobotHeadTruth:
         joints: Callable[[], JointState],
         platform: Callable[[], PlatformTruth],
         accel_filter_s: float = 0.01,
+        origin_ns: Callable[[], int] | None = None,
     ) -> None:
         self.robot = robot  # owned: its Pinocchio data is this object's scratch space
         self.X_CR = np.asarray(robot.config.X_CR)
@@ -80,6 +81,12 @@ class RobotHeadTruth:
         self._last: JointState | None = None
         self._qdd = np.zeros(robot.nq)
         self._lock = threading.Lock()
+        # The sampler's time origin on the robot's clock: with it, the truth at a sample's
+        # instant extrapolates the newest joint state (speed, acceleration) to that instant
+        # instead of holding it, so that the head moves continuously between the robot's
+        # 4 ms updates (a held state makes the emulated IMU's sampled motion stepwise).
+        self._origin_ns = origin_ns
+        self.max_extrapolation_s = 0.012
 
     def _model_coords(self, js: JointState) -> tuple[np.ndarray, np.ndarray]:
         r = self.robot
@@ -98,6 +105,12 @@ class RobotHeadTruth:
                 self._qdd += k * (raw - self._qdd)
             if last is None or js.stamp_ns != last.stamp_ns:
                 self._last = js
+            if self._origin_ns is not None:
+                ahead = (self._origin_ns() + round(t_s * 1e9) - js.stamp_ns) * 1e-9
+                h = min(max(ahead, 0.0), self.max_extrapolation_s)
+                if h > 0.0:
+                    q = q + qd * h + 0.5 * self._qdd * h * h
+                    qd = qd + self._qdd * h
             m, d, fid = self.robot.model, self.robot.data, self.robot.head_id
             pin.forwardKinematics(m, d, q, qd, self._qdd)
             M = pin.updateFramePlacement(m, d, fid)
@@ -141,7 +154,13 @@ class EmulatedCell:
         self.config = config
         self.stewart = StewartEmulator(config.stewart)
         self.robot = EmulatedRobot(config.robot)
-        self.truth = RobotHeadTruth(robot_model, config.X_CP, self.robot.joints, self.stewart.truth)
+        self.truth = RobotHeadTruth(
+            robot_model,
+            config.X_CP,
+            self.robot.joints,
+            self.stewart.truth,
+            origin_ns=lambda: self.fc.start_ns,
+        )
         self.fc = FlightControllerEmulator(config.fc, self.truth)
         self._started = False
 
