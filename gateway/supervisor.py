@@ -156,12 +156,23 @@ def child_specs(cfg: CellConfig, cell_file: Path) -> list[Child]:
     return children
 
 
+# What each host of a multi-host cell runs (``hilgw run --role``, docs/operator.md): the loop
+# PC the loop (beside the gateway itself), the robot PC the drivers and the emulated cell.
+ROLES: dict[str, tuple[str, ...] | None] = {
+    "all": None,
+    "gateway": ("loop",),
+    "devices": ("egm", "stewart", "mavlink", "cell"),
+}
+
+
 @dataclass
 class Supervisor:
     cfg: CellConfig
     cell_file: Path
     log_dir: Path
     on_required_exit: Callable[[str, int | None], None] = lambda _name, _code: None
+    # Start only these children (None: every one of the cell's; see ROLES).
+    only: tuple[str, ...] | None = None
     children: list[Child] = field(default_factory=list)
     _stop: threading.Event = field(default_factory=threading.Event)
     _watcher: threading.Thread | None = None
@@ -170,6 +181,8 @@ class Supervisor:
     def start(self) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         specs = child_specs(self.cfg, self.cell_file)
+        if self.only is not None:
+            specs = [c for c in specs if c.name in self.only]
         rank = {"egm": 0, "stewart": 1, "mavlink": 2, "cell": 3, "loop": 4}
         self.children = sorted(specs, key=lambda c: rank.get(c.name, 5))
         env = dict(os.environ)

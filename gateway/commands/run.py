@@ -7,6 +7,12 @@ Examples::
     hilgw run --fly paper --exit      # the README's main job: fly, report, stop
     hilgw run --config my-cell.toml   # a real cell (devices named in the file)
 
+Multi-host (docs/operator.md, "Multi-host cell"): the robot PC runs
+``hilgw run --role devices --config robot-pc.toml`` (the drivers and, if the file
+names emulated devices, the emulated cell; no REST, no loop), the loop PC
+``hilgw run --role gateway --config loop-pc.toml`` (REST, recorder, the loop),
+both connected through ``hilgw router``.
+
 Every run is recorded (MCAP) and reported (PNG + report.md) in its run folder
 under the cell file's ``[recorder] dir``. Ctrl-C or SIGTERM stops everything in
 a safe order (see gateway/supervisor.py).
@@ -27,7 +33,7 @@ from types import FrameType
 from typing import Any
 
 from gateway.config import CELLS_DIR, CellConfig, load_cell
-from gateway.supervisor import Supervisor
+from gateway.supervisor import ROLES, Supervisor
 from hilmsg.bus import ZenohBus
 from hilmsg.errors import ConfigError, HilError, NotReady
 from hilmsg.keys import Keys
@@ -49,6 +55,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--timeout", type=float, default=300.0, help="with --fly: give up after N s")
     p.add_argument("--no-api", action="store_true", help="no REST API and dashboard")
     p.add_argument("--log-level", default="WARNING", help="gateway log level (children: logs/)")
+    p.add_argument(
+        "--role",
+        choices=tuple(ROLES),
+        default="all",
+        help="all: the whole cell on this host (default); gateway: REST, recorder and the "
+        "loop only; devices: the drivers and the emulated cell only (a multi-host cell)",
+    )
     p.set_defaults(func=run)
 
 
@@ -152,6 +165,12 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    role = getattr(args, "role", "all")
+    if role == "devices":
+        if args.fly:
+            print("hilgw run: --fly needs the gateway (--role all or gateway)", file=sys.stderr)
+            return 2
+        return run_devices(cfg, cell_file, logs, stop)
 
     try:
         bus = ZenohBus(cfg.zenoh.bus_config())
@@ -175,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
         on_closed=reports.on_closed,
     )
     service: GatewayService | None = None
-    sup = Supervisor(cfg, cell_file, logs)
+    sup = Supervisor(cfg, cell_file, logs, only=ROLES[role])
     table = SupervisorTable(sup)
 
     def required_exit(name: str, code: int | None) -> None:
@@ -204,6 +223,8 @@ def run(args: argparse.Namespace) -> int:
         service.start()
         emu = ", ".join(cfg.emulated_devices) if cfg.any_emulated else "none"
         print(f"hilgw run: cell '{cfg.cell.name}' (emulated devices: {emu})", flush=True)
+        if role == "gateway":
+            print("hilgw run: role gateway: drivers and cell run on another host", flush=True)
         print(f"hilgw run: logs in {logs}, recordings and reports under {record_dir}", flush=True)
         sup.start()
         if not args.no_api:
@@ -244,6 +265,49 @@ def run(args: argparse.Namespace) -> int:
         if service is not None:
             with contextlib.suppress(Exception):
                 service.close()
+        bus.close()
+
+
+def run_devices(cfg: CellConfig, cell_file: Path, logs: Path, stop: threading.Event) -> int:
+    """``--role devices``: the drivers and the emulated cell, joined to the gateway over Zenoh.
+
+    The Zenoh session here only sees the drivers' liveliness (the emulated cell starts once
+    they listen). A driver that exits is reported; the gateway sees its liveliness go and
+    aborts the mission. Ctrl-C or SIGTERM stops the drivers (they hold / park), then the cell.
+    """
+    keys = Keys(cfg.cell.name)
+    try:
+        bus = ZenohBus(cfg.zenoh.bus_config())
+    except Exception as exc:
+        print(f"hilgw run: cannot open Zenoh {list(cfg.zenoh.listen)}: {exc}", file=sys.stderr)
+        return 2
+    sup = Supervisor(cfg, cell_file, logs, only=ROLES["devices"])
+    failed: list[str] = []
+
+    def required_exit(name: str, code: int | None) -> None:
+        print(f"hilgw run: {name} exited with code {code}", file=sys.stderr, flush=True)
+        failed.append(name)
+
+    sup.on_required_exit = required_exit
+    bus.watch_alive(keys.alive_all, sup.on_alive)
+    try:
+        emu = ", ".join(cfg.emulated_devices) if cfg.any_emulated else "none"
+        print(
+            f"hilgw run: role devices, cell '{cfg.cell.name}' (emulated devices: {emu}), "
+            f"Zenoh {list(cfg.zenoh.connect) or list(cfg.zenoh.listen)}, logs in {logs}",
+            flush=True,
+        )
+        sup.start()
+        print("hilgw run: devices started; Ctrl-C stops them", flush=True)
+        while not stop.wait(0.5):
+            pass
+        return 1 if failed else 0
+    finally:
+        stopped = sup.stop()
+        print(
+            "hilgw run: stopped " + ", ".join(f"{name} (exit {code})" for name, code in stopped),
+            flush=True,
+        )
         bus.close()
 
 
