@@ -32,6 +32,42 @@ def _toml_value(v: object) -> str:
 
 def emulated_cell_file(folder: Path, cell: str = "e2e", **overrides: dict[str, object]) -> Path:
     """The default emulated cell, every port free, written to ``folder/cell.toml``."""
+    raw = _emulated_raw(folder, cell, overrides)
+    return _write(raw, folder / "cell.toml")
+
+
+def multihost_cell_files(
+    folder: Path,
+    router_loop_pc: str,
+    router_robot_pc: str,
+    cell: str = "mh",
+    **overrides: dict[str, object],
+) -> tuple[Path, Path]:
+    """The emulated cell split over two hosts, each with its own Zenoh router (docs/operator.md).
+
+    ``folder/loop-pc.toml`` (``hilgw run --role gateway``: REST, recorder, loop) connects to
+    the loop PC's router at ``router_loop_pc``; ``folder/robot-pc.toml`` (``hilgw run --role
+    devices``: drivers, emulated cell) to the robot PC's at ``router_robot_pc``; the two
+    routers are joined to each other (``hilgw router --connect``). Both files are the same
+    cell (geometry, ports, scenario) apart from ``[zenoh]`` and ``[recorder]``: each host's
+    processes listen on its own loopback only, so that the routers are the one way across.
+    """
+    raw = _emulated_raw(folder, cell, overrides)
+    paths = []
+    for host, router in (("loop-pc", router_loop_pc), ("robot-pc", router_robot_pc)):
+        raw["zenoh"] = {
+            "mode": "peer",
+            "listen": [f"tcp/127.0.0.1:{free_port()}"],
+            "connect": [router],
+        }
+        raw["recorder"] = {**raw.get("recorder", {}), "dir": str(folder / host / "runs")}
+        paths.append(_write(raw, folder / f"{host}.toml"))
+    return paths[0], paths[1]
+
+
+def _emulated_raw(
+    folder: Path, cell: str, overrides: dict[str, dict[str, object]]
+) -> dict[str, dict[str, object]]:
     raw = tomllib.loads((CELLS_DIR / "emulated.toml").read_text())
     raw["cell"] = {"name": cell}
     raw["zenoh"] = {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"]}
@@ -42,11 +78,14 @@ def emulated_cell_file(folder: Path, cell: str = "e2e", **overrides: dict[str, o
     raw.setdefault("recorder", {})["dir"] = str(folder / "runs")
     for section, values in overrides.items():
         raw.setdefault(section, {}).update(values)
+    return raw
+
+
+def _write(raw: dict[str, dict[str, object]], path: Path) -> Path:
     lines = []
     for section, values in raw.items():
         lines.append(f"[{section}]")
         lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
         lines.append("")
-    path = folder / "cell.toml"
     path.write_text("\n".join(lines))
     return path

@@ -109,8 +109,13 @@ class ZenohSection(_Model):
         )
 
     def child_bus_config(self) -> BusConfig:
-        """How a child process joins: an ephemeral loopback listener, connected to the gateway."""
-        connect = self.connect if self.mode == "client" else self.listen[:1]
+        """How a child process joins: an ephemeral loopback listener, connected to the gateway.
+
+        With ``connect`` set (a multi-host cell: this host's Zenoh router), a child connects
+        to it as well: Zenoh peers route only their own traffic, so every process that
+        talks to the other host needs its own link to the router (docs/operator.md).
+        """
+        connect = self.connect if self.mode == "client" else (*self.listen[:1], *self.connect)
         return BusConfig(mode="peer", listen=("tcp/127.0.0.1:0",), connect=connect)
 
 
