@@ -23,6 +23,7 @@ import ctypes.util
 import os
 import signal
 import threading
+import time
 
 ENV = "HILGW_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
@@ -39,10 +40,22 @@ def expected_parent() -> int | None:
     return int(raw) if raw.isdigit() else None
 
 
-def parent_died() -> bool:
-    """True when this process was supervised and its supervisor is gone (re-parented)."""
+def parent_died(wait_s: float = 0.0) -> bool:
+    """True when this process was supervised and its supervisor is gone (re-parented).
+
+    ``wait_s``: keep looking that long. The parent-death signal fires when the *thread*
+    that started this process exits, and a SIGKILLed supervisor's threads exit one by one:
+    the signal can arrive while ``getppid()`` still names the dying supervisor.
+    """
     pid = expected_parent()
-    return pid is not None and os.getppid() != pid
+    if pid is None:
+        return False
+    deadline = time.monotonic() + wait_s
+    while os.getppid() == pid:
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.02)
+    return True
 
 
 def _prctl_pdeathsig(sig: int) -> bool:

@@ -28,6 +28,7 @@ from typing import Any
 from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
 from drivers.abb_egm.limits import JointLimits
 from hilmsg.errors import ConfigError
+from hilmsg.signals import set_from_signal
 
 # Measured with `hilgw bench egm` (BENCHMARKS.md): on a shared 2-core host these take the
 # reply's p99 from ~2.5 ms to under 1 ms; the library's own defaults leave both off.
@@ -160,7 +161,7 @@ class StopSignal:
         return self
 
     def _handle(self, _signum: int, _frame: FrameType | None) -> None:
-        self.event.set()
+        set_from_signal(self.event)  # not event.set(): see hilmsg.signals
 
     def restore(self) -> None:
         for sig, old in self._old.items():

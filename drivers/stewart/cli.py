@@ -23,6 +23,7 @@ import time
 from types import FrameType
 
 from hilmsg.errors import ConfigError
+from hilmsg.signals import set_from_signal
 
 
 def register_driver(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -150,8 +151,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     stop = threading.Event()
 
-    def on_signal(_signum: int, _frame: FrameType | None) -> None:
-        stop.set()
+    def on_signal(_sig: int, _frame: FrameType | None) -> None:
+        set_from_signal(stop)
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     bus = ZenohBus(bus_cfg)

@@ -17,6 +17,7 @@ from types import FrameType
 from gateway.cell import build_geometry
 from gateway.config import load_cell
 from hilmsg.bus import ZenohBus
+from hilmsg.signals import set_from_signal
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -35,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
 
     def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        stop.set()
+        set_from_signal(stop)
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)

@@ -16,6 +16,7 @@ import threading
 from types import FrameType
 
 from hilmsg.bus import BusConfig, ZenohBus
+from hilmsg.signals import set_from_signal
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -47,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
 
     def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        stop.set()
+        set_from_signal(stop)
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)

@@ -38,6 +38,7 @@ from hilmsg.bus import ZenohBus
 from hilmsg.errors import ConfigError, HilError, NotReady
 from hilmsg.keys import Keys
 from hilmsg.mission import MissionEvent, Phase
+from hilmsg.signals import set_from_signal
 
 log = logging.getLogger("hilgw.run")
 
@@ -161,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
 
     def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        stop.set()
+        set_from_signal(stop)
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)

@@ -24,12 +24,15 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import threading
 import time
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING
+
+from hilmsg.signals import set_from_signal
 
 if TYPE_CHECKING:
     from sim_backends.cell.emulator import EmulatedCell
@@ -102,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     from gateway.cell import build_geometry
     from gateway.config import load_cell
     from gateway.emulated_cell import cell_emulator_config
-    from gateway.parent import parent_died
+    from gateway.parent import expected_parent, parent_died
     from sim_backends.cell.emulator import EmulatedCell
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s cell %(levelname)s %(message)s")
@@ -112,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
 
     def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        stop.set()
+        set_from_signal(stop)
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
@@ -123,7 +126,13 @@ def run(args: argparse.Namespace) -> int:
     thread.start()
     try:
         stop.wait(args.duration)
-        if parent_died():
+        log.info(
+            "stopping (%s): parent pid %s, expected %s",
+            "signal" if stop.is_set() else "duration",
+            os.getppid(),
+            expected_parent(),
+        )
+        if parent_died(wait_s=1.0 if stop.is_set() else 0.0):
             log.warning("the gateway died: waiting for the devices to come to rest")
             if monitor.at_rest.wait(LINGER_S):
                 log.info("the devices are at rest: stopping")

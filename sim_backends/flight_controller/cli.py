@@ -22,6 +22,7 @@ from types import FrameType
 from typing import TYPE_CHECKING
 
 from hilmsg.errors import ConfigError
+from hilmsg.signals import set_from_signal
 
 if TYPE_CHECKING:
     from sim_backends.flight_controller.emulator import FcEmulatorConfig
@@ -98,8 +99,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     stop = threading.Event()
 
-    def on_signal(_signum: int, _frame: FrameType | None) -> None:
-        stop.set()
+    def on_signal(_sig: int, _frame: FrameType | None) -> None:
+        set_from_signal(stop)
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     emu = FlightControllerEmulator(cfg, truth)

@@ -299,12 +299,11 @@ def test_a_process_killed_in_approach_leaves_the_cell_safe(victim: str, tmp_path
         os.kill(pid, signal.SIGKILL)
         t0 = time.monotonic()
         if victim == "gateway":
-            children = [run.pids[c] for c in CHILDREN]
-            _until(
-                "every child to exit",
-                lambda: not any(_alive(p) for p in children),
-                t0 + CHILDREN_EXIT_MAX_S,
-            )
+            left = [c for c in CHILDREN if _alive(run.pids[c])]
+            while left:
+                assert time.monotonic() < t0 + CHILDREN_EXIT_MAX_S, f"still running: {left}"
+                time.sleep(0.05)
+                left = [c for c in CHILDREN if _alive(run.pids[c])]
             figures["children_exit_s"] = time.time() - t_kill
         else:
             want = "cell" if victim == "cell" else ROW[victim]
@@ -329,7 +328,15 @@ def test_a_process_killed_in_approach_leaves_the_cell_safe(victim: str, tmp_path
             assert devices["mavlink"] != "OK", devices
             figures["offline_s"] = time.time() - t_kill
         else:
-            safe = _until("a safe state", lambda: _safe(run, t_kill), t0 + STEWART_REST_MAX_S + 2)
+            try:
+                safe = _until(
+                    "a safe state", lambda: _safe(run, t_kill), t0 + STEWART_REST_MAX_S + 2
+                )
+            except AssertionError:
+                tail = [s for s in _states(run.cell_log()) if s[0] > t_kill - 2]
+                raise AssertionError(
+                    f"no safe state after the kill at {t_kill:.3f}: {tail}"
+                ) from None
             figures.update(safe)
     finally:
         out = _stop(run)
