@@ -286,7 +286,9 @@ def test_a_stalled_loop_stops_within_the_limits_holds_and_ramps_back(level: str)
         wait_for(lambda: c.driver.phase is Phase.HOLD, 2.0, "at rest")
         c.cycles(25)
         log = list(c.audit.log)
-        k = _last_streamed(log, list(speeds[-50:]), t_stall - 200_000_000)
+        # Within the last second: at 30 % loss a burst can make the driver stop and ramp
+        # back in just before the stall (ramp-in commands carry scaled feed-forwards).
+        k = _last_streamed(log, list(speeds[-250:]), t_stall - 1_000_000_000)
         assert k is not None and k + 1 < len(log), "the stream before the stall was audited"
         t_stop = log[k + 1][0]
         to_stop_ms = (t_stop - t_stall) * 1e-6
