@@ -109,9 +109,9 @@ def _phase(duration_s: float, rate_hz: float) -> dict[str, Any]:
     cell = PerfectCell()
     if cell.select("paper") != "":
         raise RuntimeError("the paper scenario is not reachable in the default cell")
-    # Percentiles over every cycle of the phase, not a rolling window.
-    window = int(duration_s * rate_hz * 1.1) + 1024
-    periodic = Periodic(rate_hz, spin_us=cell.cfg.loop.spin_us, window=window)
+    # Percentiles over every cycle of the phase (the history), not the loop's rolling window,
+    # which stays the loop's own: its status figures are computed on the cycle's thread.
+    periodic = Periodic(rate_hz, spin_us=cell.cfg.loop.spin_us, history=True)
     cell.loop.stats = periodic.stats
     t_end = time.perf_counter() + duration_s
     flights = [0]
@@ -129,8 +129,9 @@ def _phase(duration_s: float, rate_hz: float) -> dict[str, Any]:
         loop.cycle(slot, deadline_ns)
 
     stats = periodic.run(step, should_stop=lambda: time.perf_counter() > t_end)
-    lat = np.fromiter(stats.lateness_ns, dtype=float) / 1e3
-    comp = np.fromiter(stats.compute_ns, dtype=float) / 1e3
+    assert periodic.history is not None
+    lat = np.asarray(periodic.history[0], dtype=float) / 1e3
+    comp = np.asarray(periodic.history[1], dtype=float) / 1e3
     return {
         "cycles": stats.cycles,
         "missed_deadlines": stats.missed_deadlines,

@@ -78,15 +78,22 @@ class Periodic:
     """
 
     def __init__(
-        self, rate_hz: float, spin_us: float = 300.0, gc_off: bool = True, window: int = 4096
+        self,
+        rate_hz: float,
+        spin_us: float = 300.0,
+        gc_off: bool = True,
+        window: int = 4096,
+        history: bool = False,
     ) -> None:
         if not 1.0 <= rate_hz <= 10_000.0:
             raise ValueError(f"rate {rate_hz} Hz out of range")
         self.period_ns = round(1e9 / rate_hz)
         self.spin_ns = int(spin_us * 1e3)
         self.gc_off = gc_off
-        # ``window``: how many recent cycles the percentiles cover (the loop publishes a
-        # rolling figure; the bench sizes it to the whole run).
+        # ``window``: how many recent cycles the published percentiles cover (computed on
+        # the cycle's thread: a window of a whole run would cost milliseconds each time).
+        # ``history``: also keep every cycle's lateness and compute time, for a benchmark.
+        self.history: tuple[list[int], list[int]] | None = ([], []) if history else None
         self.stats = CycleStats(
             rate_hz=rate_hz,
             window=window,
@@ -131,6 +138,9 @@ class Periodic:
                 end = clock()
                 lateness.append(late)
                 compute.append(end - start)
+                if self.history is not None:
+                    self.history[0].append(late)
+                    self.history[1].append(end - start)
                 stats.lateness_max_ns = max(stats.lateness_max_ns, late)
                 stats.compute_max_ns = max(stats.compute_max_ns, end - start)
                 stats.cycles += 1
