@@ -269,6 +269,16 @@ def test_a_stalled_loop_stops_within_the_limits_holds_and_ramps_back(level: str)
         c.feeder.modify = stall
         c.cycles(10)
         wait_for(c.streaming, 6.0, "streaming before the stall")
+        # Stall from steady streaming: at 30 % loss a burst can stop the stream and ramp it
+        # back in just before; the stop measured below starts from a streamed command.
+        steady = {"since": time.monotonic()}
+
+        def streamed_steadily() -> bool:
+            if c.driver.phase is not Phase.STREAM:
+                steady["since"] = time.monotonic()
+            return time.monotonic() - steady["since"] >= 0.3
+
+        wait_for(streamed_steadily, 10.0, "0.3 s of steady streaming before the stall")
         stalled["on"] = True
         t_stall = time.monotonic_ns()
         wait_for(
@@ -286,9 +296,7 @@ def test_a_stalled_loop_stops_within_the_limits_holds_and_ramps_back(level: str)
         wait_for(lambda: c.driver.phase is Phase.HOLD, 2.0, "at rest")
         c.cycles(25)
         log = list(c.audit.log)
-        # Within the last second: at 30 % loss a burst can make the driver stop and ramp
-        # back in just before the stall (ramp-in commands carry scaled feed-forwards).
-        k = _last_streamed(log, list(speeds[-250:]), t_stall - 1_000_000_000)
+        k = _last_streamed(log, list(speeds[-50:]), t_stall - 200_000_000)
         assert k is not None and k + 1 < len(log), "the stream before the stall was audited"
         t_stop = log[k + 1][0]
         to_stop_ms = (t_stop - t_stall) * 1e-6
@@ -315,7 +323,10 @@ def test_a_stalled_loop_stops_within_the_limits_holds_and_ramps_back(level: str)
         x_rest = next(e[2] for e in log if e[0] >= t_hold)
         dist = [abs(b - a) for a, b in zip(x_last, x_rest, strict=True)]
         bound = [v * v / (2 * a) for v, a in zip(v_last, LIMITS.accel, strict=True)]
-        slack = [abs(v) * 0.004 + 1e-6 for v in v_last]
+        # A cycle of travel, times the commands lost after the last one received (at 30 %
+        # loss a burst can hide the driver's last streamed commands from the robot).
+        gap = max(1, log[k + 1][1] - log[k][1])
+        slack = [abs(v) * 0.004 * gap + 1e-6 for v in v_last]
         assert all(d <= b + e for d, b, e in zip(dist, bound, slack, strict=True)), (dist, bound)
         dist_ratio = max(d / b for d, b in zip(dist, bound, strict=True) if b > 1e-6)
         # While held the robot receives one fixed position and zero speed.
