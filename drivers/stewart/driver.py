@@ -30,8 +30,10 @@ FAULT     HOLD (latched: see below)
 * Before its first valid feedback the driver sends HOLD (the controller
   ignores HOLD lengths) so that the controller learns where to reply.
 * An engagement starts only from rest: the controller PARKED or HOLDING with
-  every leg still, after at least ``min_hold_cycles`` HOLD samples (the
-  controller's engage edge); the stream is seeded at the measured lengths.
+  every leg still, after at least ``min_hold_cycles`` HOLD samples and once
+  the controller's echo shows it accepted one of them (its engage edge: a
+  burst of loss can take every HOLD of a short hold); the stream is seeded at
+  the measured lengths.
 * Stale targets (older than ``target_timeout_s``), a refused target, lost
   feedback (``feedback_timeout_s``) or a shutdown: stop at the acceleration
   limit and hold. Fresh valid targets resume with a ramp, never a jump.
@@ -232,7 +234,8 @@ class StewartDriverCore:
         self._not_following_since: int | None = None
         self._following_error_since: int | None = None
         self._fault_reason = ""
-        self._sent: OrderedDict[int, tuple[int, Joints6]] = OrderedDict()
+        # seq → (send time, lengths, word) of the last 1024 commands sent
+        self._sent: OrderedDict[int, tuple[int, Joints6, StewartCommand]] = OrderedDict()
         self._fk_seed: tuple[np.ndarray, np.ndarray] | None = None
         self._cmd_fk_seed: tuple[np.ndarray, np.ndarray] | None = None
         self._pub_seq = 0
@@ -335,7 +338,7 @@ class StewartDriverCore:
         data = self.codec.encode_command(frame)
         self._seq = (seq + 1) % SEQ_MODULUS
         self._last_word, self._last_lengths = word, lengths
-        self._sent[seq] = (now_ns, lengths)
+        self._sent[seq] = (now_ns, lengths, word)
         while len(self._sent) > 1024:
             self._sent.popitem(last=False)
         self.sent += 1
@@ -347,7 +350,7 @@ class StewartDriverCore:
         last = (self._seq - 1) % SEQ_MODULUS
         entry = self._sent.get(last)
         if entry is not None:
-            self._sent[last] = (t_ns, entry[1])
+            self._sent[last] = (t_ns, entry[1], entry[2])
 
     def _frame(self, seq: int, now_ns: int, word: StewartCommand, lengths: Joints6) -> CommandFrame:
         if self.codec.mode == WireMode.LENGTH:
@@ -509,6 +512,7 @@ class StewartDriverCore:
                 and fb.state in (StewartState.PARKED, StewartState.HOLDING)
                 and self._hold_cycles >= self.cfg.min_hold_cycles
                 and self._last_word != StewartCommand.ENGAGE
+                and self._rest_acknowledged(fb)
             )
             if intent == StewartCommand.ENGAGE and ready:
                 self.stream.seed(self._last_lengths)
@@ -542,6 +546,22 @@ class StewartDriverCore:
             self.mode = DriverMode.HOLDING
             self._hold_cycles = 0
         return StewartCommand.ENGAGE, sample.lengths_m
+
+    def _rest_acknowledged(self, fb: FeedbackFrame) -> bool:
+        """The controller's last accepted command (its echo) was a HOLD or PARK sample.
+
+        Without it the HOLD samples of this hold may all have been lost, and an
+        ENGAGE that starts from the measured lengths would follow, on the wire,
+        an earlier ENGAGE the controller ignored (it was holding: its watchdog,
+        an engage it refused) that lies anywhere along the old stream: the
+        controller needs the HOLD → ENGAGE edge to engage, and the stream it
+        receives must be continuous across it. A controller that echoes nothing
+        cannot tell; the driver then relies on ``min_hold_cycles``.
+        """
+        if fb.echo_seq is None:
+            return True
+        entry = self._sent.get(fb.echo_seq)
+        return entry is not None and entry[2] != StewartCommand.ENGAGE
 
     def _stream_step(
         self, ref: Joints6, vref: Joints6, *, ramp: bool

@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.stewart.driver import DriverConfig, DriverMode
+from drivers.stewart.hsp import decode_command
 from drivers.stewart.protocol import WireMode
 from drivers.stewart.safety import SafetyParams
 from hilmsg.health import HealthState
@@ -130,6 +131,32 @@ def test_controller_watchdog_trips_when_the_stream_stops_and_the_driver_resyncs(
     cell.run_until(lambda: cell.controller.state == StewartState.ENGAGED, 5.0)
     assert not cell.controller.faults & StewartFault.WATCHDOG
     assert cell.violations() == 0
+
+
+def test_a_resync_whose_holds_are_all_lost_engages_only_after_the_controller_saw_one():
+    """CI found this at 30 % loss with bursts: the watchdog held the platform, the
+    driver re-synced with 3 HOLDs that a burst took, and engaged: on the wire its
+    ENGAGE from the measured lengths followed an ignored ENGAGE 28 mm away."""
+    cell = SimCell()
+    engaged(cell)
+    cell.link.command_loss = 1.0
+    cell.run_until(lambda: cell.controller.state == StewartState.HOLDING, 0.5)
+    cell.link.command_loss = 0.0
+    deliver = cell.controller.on_datagram
+    holds_to_drop = [8]
+
+    def lossy(data: bytes, at: int) -> object:
+        if decode_command(data).command == StewartCommand.HOLD and holds_to_drop[0] > 0:
+            holds_to_drop[0] -= 1
+            return None
+        return deliver(data, at)
+
+    cell.controller.on_datagram = lossy  # type: ignore[method-assign]
+    cell.run_until(lambda: cell.driver.resyncs >= 1, 2.0)
+    cell.run_until(lambda: holds_to_drop[0] == 0, 1.0)
+    assert cell.controller.state == StewartState.HOLDING  # no ENGAGE acted on meanwhile
+    cell.run_until(lambda: cell.controller.state == StewartState.ENGAGED, 5.0)
+    assert cell.violations() == 0, cell.controller.audit.last_violation
 
 
 def test_actuator_fault_latches_until_the_loop_says_hold():
