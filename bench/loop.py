@@ -8,6 +8,12 @@ is measured). Phase 1 runs on an idle machine, phase 2 with one core held
 busy by another process. Keys without a prefix are phase 1; ``loaded_…``
 phase 2.
 
+``floor_…`` (and ``loaded_floor_…``) is the machine's own floor over the same
+minutes: the loop's scheduler with an empty cycle in a separate process
+(``bench._floor``), run alongside the phase; ``missed_vs_floor`` is the
+loop's missed-deadline ratio over the floor's. On a VM whose stalls alone
+miss deadlines, a ratio near 1 says the loop adds nothing to them.
+
 ``end_to_end_ms_*`` is measured through the real processes: the emulated cell,
 the drivers and the loop fly the paper's scenario (``hilgw run --fly paper``),
 and from the run's recording, for every IMU sample of the flight: from its arrival on
@@ -22,6 +28,7 @@ use it, which does not change the path's timing.)
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import time
@@ -105,7 +112,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _phase(duration_s: float, rate_hz: float) -> dict[str, Any]:
+def _start_floor(duration_s: float, rate_hz: float, spin_us: float, realtime: bool) -> Any:
+    cmd = [sys.executable, "-m", "bench._floor", str(duration_s), str(rate_hz),
+           "--spin-us", str(spin_us)] + (["--realtime"] if realtime else [])  # fmt: skip
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _floor_result(proc: Any, loop_ratio: float) -> dict[str, Any]:
+    out, err = proc.communicate(timeout=120)
+    if proc.returncode != 0:
+        return {"floor_error": err.strip()[-300:]}
+    floor = json.loads(out)
+    res = {f"floor_{k}": v for k, v in floor.items() if k != "scheduling"}
+    ratio = floor["missed_deadline_ratio"]
+    res["missed_vs_floor"] = round(loop_ratio / ratio, 2) if ratio > 0 else None
+    return res
+
+
+def _phase(duration_s: float, rate_hz: float, realtime: bool) -> dict[str, Any]:
     cell = PerfectCell()
     if cell.select("paper") != "":
         raise RuntimeError("the paper scenario is not reachable in the default cell")
@@ -128,11 +152,16 @@ def _phase(duration_s: float, rate_hz: float) -> dict[str, Any]:
                 flights[0] += 1
         loop.cycle(slot, deadline_ns)
 
-    stats = periodic.run(step, should_stop=lambda: time.perf_counter() > t_end)
+    floor = _start_floor(duration_s, rate_hz, cell.cfg.loop.spin_us, realtime)
+    try:
+        stats = periodic.run(step, should_stop=lambda: time.perf_counter() > t_end)
+    except BaseException:
+        floor.kill()
+        raise
     assert periodic.history is not None
     lat = np.asarray(periodic.history[0], dtype=float) / 1e3
     comp = np.asarray(periodic.history[1], dtype=float) / 1e3
-    return {
+    res = {
         "cycles": stats.cycles,
         "missed_deadlines": stats.missed_deadlines,
         "missed_deadline_ratio": round(stats.missed_ratio, 6),
@@ -144,16 +173,18 @@ def _phase(duration_s: float, rate_hz: float) -> dict[str, Any]:
         "max_consecutive_misses": stats.max_consecutive_misses,
         "flights": flights[0],
     }
+    res.update(_floor_result(floor, stats.missed_ratio))
+    return res
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     sched = try_realtime() if args.realtime else "normal (no --realtime)"
     out: dict[str, Any] = {"duration_s": args.duration, "rate_hz": args.rate, "scheduling": sched}
-    out.update(_phase(args.duration, args.rate))
+    out.update(_phase(args.duration, args.rate, args.realtime))
     if not args.no_load:
         burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
         try:
-            loaded = _phase(args.duration, args.rate)
+            loaded = _phase(args.duration, args.rate, args.realtime)
         finally:
             burner.kill()
             burner.wait()
