@@ -410,7 +410,12 @@ class EgmDriver:
         if cmd is None:
             return None
         self._cmd = cmd
-        if target is not None and target.wire is not None and cmd.x is target.x:
+        if (
+            target is not None
+            and target.wire is not None
+            and cmd.x is target.x
+            and (cmd.xd is target.xd or not self.config.speed_feedforward)
+        ):
             link = self.link
             return self.codec.sensor_header(link.next_seqno(), link.tm_ms(rx_ns)) + target.wire
         return self._encode(cmd, rx_ns)

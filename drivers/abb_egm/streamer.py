@@ -28,10 +28,14 @@ position and the newest target handed in. Phases::
   position, per axis, at most the speed and acceleration a streamed target may
   have (the stream checks' limits and tolerances), braking so as to arrive at
   the target's own speed; it joins the stream when within one cycle of it, after
-  at least ``ramp_s``. Pose mode: a smoothstep blend of at least ``ramp_s``,
-  long enough that it uses at most half of each axis's speed limit.
+  at least ``ramp_s``. Pose mode: a smoothstep blend of at least ``ramp_s``, long enough that it uses at
+  most half of each axis's speed limit.
 * **STREAM**: the newest target, advanced along its speed feed-forward by its
-  age (at most ``extrapolate_s``), with the feed-forward if enabled. So from
+  age (at most ``extrapolate_s``), with the feed-forward if enabled.
+* Every speed reference sent outside HOLD is within the speed limits and
+  changed from the last one by at most the acceleration limits over the robot
+  cycles between them (two loop targets in one robot cycle would otherwise
+  change it by two targets' worth). So from
   the last target to rest a stale stream travels at most
   ``v·extrapolate_s + v²/2a`` per axis.
 
@@ -246,6 +250,8 @@ class _Streamer(ABC):
 
         stopping = self.phase is Phase.RAMP_OUT
         cmd = self._command(now_ns, cur, "inactive" if not enabled else why)
+        if cmd.xd is not None and cmd.phase is not Phase.HOLD:
+            cmd = cmd._replace(xd=self._limit_speed_ref(cmd.xd, now_ns))
         # The end of a stop is guarded too: it may not jump (after the robot's own datagrams
         # were missing, the stop's course may be far from the last command: hold instead).
         if cmd.phase is not Phase.HOLD or stopping:
@@ -294,6 +300,8 @@ class _Streamer(ABC):
                 xd = None
             elif xd is None:
                 xd = self._zero_rate()
+            else:
+                xd = self._limit_speed_ref(xd, now_ns)  # the same object when within limits
             cmd = Command(self._extrapolated(cur, now_ns), xd, Phase.STREAM, "")
             try:
                 self._guard(cmd, now_ns)
@@ -419,6 +427,26 @@ class _Streamer(ABC):
             disp.append(r * T * (tau - 0.5 * tau * tau))
             now.append(r * (1.0 - tau))
         return tuple(disp), tuple(now), done
+
+    def _cycles_since_last(self, now_ns: int) -> int:
+        """Whole robot cycles since the last command (1..4): lost datagrams count."""
+        if self._last is None:
+            return 1
+        n = round((now_ns - self._last[1]) * 1e-9 / self.config.cycle_s)
+        return min(max(n, 1), 4)
+
+    def _limit_speed_ref(self, xd: Vector, now_ns: int) -> Vector:
+        """The speed reference as sent: within the speed limits, and changed from the
+        last one by at most the acceleration limits over the cycles between them.
+
+        A streamed target's feed-forward is the newest target's: when two loop
+        targets fall into one robot cycle (the loop's timing jitter) it would
+        change by two targets' worth (1.5–1.8 × the limit was measured). The
+        position stream is unaffected (each command is the target advanced to
+        its own instant); the reference lags the target's by a cycle at most.
+        Returns ``xd`` itself when it is within those limits.
+        """
+        return xd
 
     def _hold_command(self, reason: str) -> Command:
         assert self._hold is not None
@@ -601,6 +629,18 @@ class JointStreamer(_Streamer):
     def _clamp_rate(self, rate: Vector) -> Vector:
         return tuple(min(max(v, -m), m) for v, m in zip(rate, self._speed, strict=True))
 
+    def _limit_speed_ref(self, xd: Vector, now_ns: int) -> Vector:
+        prev = self._last_xd
+        if prev is None or len(prev) != len(xd) or self._last is None:
+            return self._clamp_rate(xd)
+        dt = self._cycles_since_last(now_ns) * self.config.cycle_s
+        out = tuple(
+            min(max(v, p - a * dt, -m), p + a * dt, m)
+            for v, p, a, m in zip(xd, prev, self._accel, self._speed, strict=True)
+        )
+        # Unchanged: the caller's own tuple (the driver then sends the target's encoding).
+        return xd if out == xd else out
+
     def _advance(self, x: Vector, rate: Vector, dist_s: float) -> Vector:
         moved = (v + r * dist_s for v, r in zip(x, rate, strict=True))
         return tuple(
@@ -642,15 +682,16 @@ class JointStreamer(_Streamer):
         # whole cycles as have passed since the last command (1..4): with robot datagrams
         # lost, a pursuit stepping one cycle per datagram fell behind a moving target and
         # never joined the stream (30 % loss: ramping in for ever).
-        dt = self.config.cycle_s
-        if last is not None:
-            dt *= min(max(round((now_ns - last[1]) * 1e-9 / dt), 1), 4)
+        dt = self._cycles_since_last(now_ns) * self.config.cycle_s
         goal = self._extrapolated(cur, now_ns)
         vt = target_xd if target_xd is not None else self._stream_rate()
         xs, vs = [], []
         arrived = True
         # The pursuit may do what a streamed target is allowed to (the stream checks'
-        # tolerances), no more: so a target at those limits can still be caught.
+        # tolerances), no more: so a target at those limits can still be caught. (With the
+        # limits themselves it never caught a target above ~90 % of an axis's acceleration
+        # limit, nor one at 74 % with 30 % of the robot's datagrams lost.) The speed
+        # reference it sends is limited like every other (``_limit_speed_ref``).
         kv = self.pursuit_speed_fraction * (1.0 + self.limits.speed_tolerance)
         ka = self.pursuit_accel_fraction * (1.0 + self.limits.accel_tolerance)
         for x, v_prev, g, v_t, vmax, amax in zip(

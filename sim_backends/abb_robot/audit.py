@@ -2,9 +2,9 @@
 
 The robot side of the driver's guarantee (``drivers/abb_egm/streamer.py``):
 every command it sends is finite, inside the joint range (and the track's
-travel), with a speed reference within the speed limit (plus the stream
-tolerance), and moves from the command before it by at most
-``speed × elapsed × guard_slack`` (elapsed clamped to one..four cycles).
+travel), with a speed reference within the speed limit, and moves from the
+command before it by at most ``speed × elapsed × guard_slack`` (elapsed
+clamped to one..four cycles).
 The audit checks each received ``EgmSensor`` of the joint mode in the
 sensor's sequence order (its header seqno, +1 per message from 0 per session;
 its ``tm`` gives the elapsed time in whole ms, so each step gets 1 ms of
@@ -108,12 +108,11 @@ class CommandAudit:
                 reasons.append(f"{AXIS_NAMES[i]} not finite")
             elif v < lo[i] - _EPS or v > hi[i] + _EPS:
                 reasons.append(f"{AXIS_NAMES[i]} {v:.6f} outside [{lo[i]:.6f}, {hi[i]:.6f}]")
-        ff_max = tuple(s * (1.0 + lim.speed_tolerance) for s in speed)
         for i, v in enumerate(xd[:n]):
             r = abs(v) / speed[i]
             self.max_ff_ratio = max(self.max_ff_ratio, r)
-            if not abs(v) <= ff_max[i] + _EPS:
-                reasons.append(f"{AXIS_NAMES[i]} speed ref {v:.6f} beyond {ff_max[i]:.6f}")
+            if not abs(v) <= speed[i] + _EPS:
+                reasons.append(f"{AXIS_NAMES[i]} speed ref {v:.6f} beyond {speed[i]:.6f}")
         if prev is not None:
             _seq, tm, px, pxd = prev
             dt_s = ((dg.tm_ms - tm) % UINT32 + gap) * 1e-3  # whole ms: 1 ms of slack a step

@@ -200,8 +200,14 @@ def test_speed_feedforward_beyond_the_limit_is_refused_and_sent_when_valid():
     s = streamer()
     _cmds, t = run(s, [MEASURED] * 40)
     ok = s.step(t, MEASURED, sp(MEASURED, t, 500, xd=(0.1,) * 7), True)
+    # Sent, rising from zero at each axis's acceleration limit (not in one step).
+    assert ok.phase is Phase.STREAM
+    assert ok.xd == pytest.approx([min(0.1, a * 0.004) for a in LIM.accel], rel=1e-9)
+    for k in range(1, 20):
+        t += CYCLE
+        ok = s.step(t, MEASURED, sp(MEASURED, t, 500 + k, xd=(0.1,) * 7), True)
     assert ok.phase is Phase.STREAM and ok.xd == (0.1,) * 7
-    bad = s.step(t + CYCLE, MEASURED, sp(MEASURED, t + CYCLE, 501, xd=(5.0,) * 7), True)
+    bad = s.step(t + CYCLE, MEASURED, sp(MEASURED, t + CYCLE, 600, xd=(5.0,) * 7), True)
     # Not sent: the speed reference sent before decays to zero within the acceleration limits.
     assert bad.phase is not Phase.STREAM and "speed feed-forward A1" in bad.reason
     assert all(0.0 <= v < 0.1 for v in bad.xd)
@@ -584,3 +590,34 @@ def test_pose_mode_stops_within_the_linear_and_track_accelerations():
         speeds = [(b[axis] - p[axis]) / 0.004 for p, b in itertools.pairwise(xs)]
         steps = [abs(b - p) / 0.004 for p, b in itertools.pairwise(speeds)]
         assert max(steps) <= a * (1 + 1e-9), (axis, max(steps))
+
+
+def test_the_speed_reference_sent_changes_within_the_acceleration_limits():
+    # A1 on a sine at 90 % of its acceleration limit, one target per robot cycle, but every
+    # seventh loop cycle late: that cycle repeats the target before it and the next one
+    # brings two targets' change at once. The feed-forward of the newest target would then
+    # change by 1.8 × the limit in one cycle (what the network-fault runs measured); what
+    # is sent changes by at most a·dt per cycle and stays within the speed limit.
+    s = streamer(ramp_s=0.0)
+    w = 2 * math.pi
+    amp = 0.9 * LIM.accel[0] / w**2
+
+    def target(i: int) -> Setpoint:
+        t = i * CYCLE
+        x = list(MEASURED)
+        xd = [0.0] * 7
+        x[0] += amp * (1 - math.cos(w * t * 1e-9))
+        xd[0] = amp * w * math.sin(w * t * 1e-9)
+        return sp(x, t, i, xd=xd)
+
+    cmds = []
+    for k in range(600):
+        newest = k - 1 if k % 7 == 3 else k
+        cmds.append(s.step(k * CYCLE, MEASURED, s.check(target(newest)), True))
+    streamed = [c for c in cmds if c.phase is Phase.STREAM]
+    assert len(streamed) > 400 and s.refused == 0
+    for a, b in itertools.pairwise(cmds):
+        assert b.xd is not None and a.xd is not None
+        for i in range(7):
+            assert abs(b.xd[i]) <= LIM.speed[i] * (1 + 1e-12)
+            assert abs(b.xd[i] - a.xd[i]) <= LIM.accel[i] * 0.004 * (1 + 1e-9)
