@@ -18,8 +18,10 @@ miss deadlines, a ratio near 1 says the loop adds nothing to them.
 the drivers and the loop fly the paper's scenario (``hilgw run --fly paper``),
 and from the run's recording, for every IMU sample of the flight: from its arrival on
 the MAVLink driver's socket (``rx_ns``) to the EGM reply that carries the target
-of the first loop cycle after it (the first robot datagram the EGM driver
-receives after that cycle's target is out, plus that datagram's reply time).
+of the first loop cycle after it: the first reply whose target reached the EGM
+driver after that cycle's target left the loop (each robot feedback says how
+long its target had waited at the driver: ``target_age_us``), plus that
+datagram's reply time.
 All stamps are the host's CLOCK_MONOTONIC, taken by the processes themselves.
 (The latency a sample *would* see; with ``ideal_sensors`` the flight does not
 use it, which does not change the path's timing.)
@@ -63,7 +65,8 @@ def _end_to_end(timeout_s: float = 240.0) -> dict[str, Any]:
             return {"end_to_end_error": (proc.stdout + proc.stderr)[-500:]}
         imu_rx: list[int] = []
         cycles: list[tuple[int, float]] = []  # (deadline, compute µs)
-        robot: list[tuple[int, float]] = []  # (datagram arrival, reply µs)
+        # (its target's arrival at the driver, reply µs, datagram arrival)
+        robot: list[tuple[int, float, int]] = []
         for m in read_recording(recordings[-1]):
             d = m.data
             if not isinstance(d, dict):
@@ -72,12 +75,17 @@ def _end_to_end(timeout_s: float = 240.0) -> dict[str, Any]:
                 imu_rx.append(int(d["rx_ns"]))
             elif m.topic.endswith("loop/state") and d.get("armed"):
                 cycles.append((int(d["stamp_ns"]), float(d["compute_us"])))
-            elif m.topic.endswith("robot/feedback"):
-                robot.append((int(d["stamp_ns"]), float(d.get("reply_us", 0.0))))
+            elif m.topic.endswith("robot/feedback") and d.get("target_age_us", 0.0) > 0.0:
+                # When the target this reply carries reached the driver, and the reply.
+                t_in = int(d["stamp_ns"]) - int(d["target_age_us"] * 1e3)
+                robot.append((t_in, float(d.get("reply_us", 0.0)), int(d["stamp_ns"])))
     rx = np.sort(np.array(imu_rx, dtype=np.int64))
-    arr = np.array([r[0] for r in robot], dtype=np.int64)
-    order = np.argsort(arr)
-    arr, reply = arr[order], np.array([r[1] for r in robot])[order]
+    robot.sort(key=lambda r: r[2])
+    # Targets reach the driver in order: the first reply whose target arrived after the
+    # reacting cycle's target left the loop carries that target (or a newer one).
+    t_target = np.maximum.accumulate(np.array([r[0] for r in robot], dtype=np.int64))
+    reply_at = np.array([r[2] for r in robot], dtype=np.int64)
+    reply = np.array([r[1] for r in robot])
     cycles.sort()
     deadlines = np.array([c[0] for c in cycles], dtype=np.int64)
     lat = []
@@ -89,10 +97,10 @@ def _end_to_end(timeout_s: float = 240.0) -> dict[str, Any]:
             continue
         deadline, compute_us = cycles[k]
         out = deadline + int(compute_us * 1e3)  # the cycle's target leaves the loop
-        j = np.searchsorted(arr, out)  # the first robot datagram after it
-        if j >= len(arr):
+        j = np.searchsorted(t_target, out)  # the first reply carrying it
+        if j >= len(t_target):
             break
-        lat.append((arr[j] + reply[j] * 1e3 - t_rx) / 1e6)
+        lat.append((reply_at[j] + reply[j] * 1e3 - t_rx) / 1e6)
     e2e = np.array(lat)
     return {
         "end_to_end_samples": int(e2e.size),

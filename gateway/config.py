@@ -165,6 +165,11 @@ class LoopSection(_Model):
     # for the flight computer. Without it the camera's deck fixes, late by the robot's lag
     # on top of their own latency, destabilise the hover over the deck.
     head_lag_s: float = Field(0.015, ge=0.0, le=0.2)
+    # Place the cycle so that each target reaches the EGM driver this long before the
+    # robot's next datagram (from the ages the driver reports; its compute jitter fits in
+    # the margin). Without it the wait is wherever the two 250 Hz clocks happen to be,
+    # 0–4 ms, and the end-to-end latency with it. 0 turns it off.
+    robot_phase_margin_ms: float = Field(1.5, ge=0.0, le=3.5)
 
 
 class RobotSection(_Model):

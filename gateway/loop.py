@@ -65,7 +65,7 @@ from controller.vehicle import Idx, VehicleModel, euler_rates
 from gateway.cell import CellGeometry
 from gateway.config import CellConfig
 from gateway.estimated_flight import EstimatedFlight
-from gateway.rt import CycleStats
+from gateway.rt import CycleStats, Periodic, PhaseLock
 from gateway.sensor_mapping import SensorMapper
 from hilmsg.bus import Bus
 from hilmsg.command import CommandKind, MissionCommand
@@ -899,9 +899,30 @@ def _with_overrides(spec: ScenarioSpec, overrides: dict[str, object]) -> Scenari
     return with_overrides(spec, dict(overrides))
 
 
+def _phase_locked(
+    loop: CellLoop, periodic: Periodic, lock: PhaseLock
+) -> Callable[[int, int], None]:
+    """The cycle, then one phase-lock update from the newest robot feedback."""
+    last = [-1]
+
+    def step(slot: int, deadline_ns: int) -> None:
+        loop.cycle(slot, deadline_ns)
+        fb = loop.robot_fb.message
+        if fb is None or fb.seq == last[0]:
+            return
+        last[0] = fb.seq
+        if periodic.shifting:
+            lock.reset()  # ages measured while the phase moves
+            return
+        shift = lock.add(fb.target_age_us * 1e3)
+        if shift:
+            periodic.shift(shift)
+
+    return step
+
+
 def run_loop(cfg: CellConfig, geom: CellGeometry, bus: Bus, stop: threading.Event) -> CycleStats:
     """Run the loop on the wall clock at the configured rate until ``stop`` is set."""
-    from gateway.rt import Periodic
 
     # The bus's callback threads share the GIL with the cycle: hand it back within 0.5 ms
     # (CPython's default 5 ms switch interval would delay a deadline by up to that much).
@@ -923,8 +944,12 @@ def run_loop(cfg: CellConfig, geom: CellGeometry, bus: Bus, stop: threading.Even
     loop.select(cfg.scenario.default)
     periodic = Periodic(cfg.loop.rate_hz, spin_us=cfg.loop.spin_us)
     loop.stats = periodic.stats
+    step: Callable[[int, int], None] = loop.cycle
+    margin_ns = round(cfg.loop.robot_phase_margin_ms * 1e6)
+    if margin_ns > 0 and margin_ns < periodic.period_ns:
+        step = _phase_locked(loop, periodic, PhaseLock(periodic.period_ns, margin_ns))
     try:
-        periodic.run(loop.cycle, should_stop=stop.is_set)
+        periodic.run(step, should_stop=stop.is_set)
     finally:
         with contextlib.suppress(Exception):
             loop.abort("the loop is stopping")

@@ -7,7 +7,9 @@ sleeping to ``deadline − spin`` then spinning gives ~0.2 µs median lateness;
 spin a whole period under SCHED_FIFO (real-time throttling stalls ~50 ms/s).
 
 Deadlines are absolute (``t0 + k·period`` on ``perf_counter_ns``), so lateness
-never accumulates. A cycle that overruns its slot skips the missed slots
+never accumulates; :meth:`Periodic.shift` moves their phase (1 % of a period per
+cycle at most), which the loop uses to finish each cycle just before the robot's
+(:class:`PhaseLock`). A cycle that overruns its slot skips the missed slots
 (counted in ``missed_deadlines``) and re-aligns to the next one: the callback
 always sees the true elapsed time.
 """
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import os
 import time
 from collections import deque
@@ -94,6 +97,12 @@ class Periodic:
         # the cycle's thread: a window of a whole run would cost milliseconds each time).
         # ``history``: also keep every cycle's lateness and compute time, for a benchmark.
         self.history: tuple[list[int], list[int]] | None = ([], []) if history else None
+        # A phase change asked for (``shift``), applied a little per cycle: the per-cycle
+        # shift is itself ramped (see ``shift``).
+        self._shift_pending_ns = 0
+        self._shift_rate_ns = 0.0
+        self.max_shift_per_cycle_ns = self.period_ns / 100  # 1 % of a period
+        self.shift_ramp_ns = self.period_ns / 2500  # per cycle, per cycle
         self.stats = CycleStats(
             rate_hz=rate_hz,
             window=window,
@@ -101,6 +110,43 @@ class Periodic:
             compute_ns=deque(maxlen=window),
         )
         self._stop = False
+
+    def shift(self, ns: int) -> None:
+        """Move the deadlines ``ns`` later (earlier if negative); replaces a shift not
+        yet done.
+
+        The period changes by at most ``max_shift_per_cycle_ns`` (1 %), and that change
+        itself ramps by ``shift_ramp_ns`` per cycle (0.04 %): whoever differentiates
+        the targets' stamps (the drivers' stream checks) sees the stamps' spacing
+        change smoothly, not a step (a step of 1 % in the spacing of a track moving
+        at 0.5 m/s reads as 1.25 m/s² and a target was refused for it). A 2 ms shift
+        at 250 Hz takes ~0.3 s.
+        """
+        self._shift_pending_ns = int(ns)
+
+    @property
+    def shifting(self) -> bool:
+        """A phase shift is under way."""
+        return self._shift_pending_ns != 0 or self._shift_rate_ns != 0.0
+
+    def _shift_step(self) -> int:
+        """This cycle's part of the shift, ns (a discrete trapezoid: ramp, cruise, brake)."""
+        rem = self._shift_pending_ns
+        a, vmax, v0 = self.shift_ramp_ns, self.max_shift_per_cycle_ns, self._shift_rate_ns
+        # The rate from which braking at ``a`` per cycle covers ``rem`` exactly.
+        k = math.sqrt(2.0 * abs(rem) / a + 0.25) - 0.5
+        v = min(max(math.copysign(k * a, rem) if rem else 0.0, v0 - a), v0 + a)
+        v = min(max(v, -vmax), vmax)
+        d = round(v)
+        if rem and (d > 0) == (rem > 0) and abs(d) >= abs(rem):
+            d = rem  # arrives (the rate is then at most one ramp step)
+            v = float(d)
+        rem -= d  # braking from a replaced shift may overshoot: then it comes back
+        if rem == 0 and abs(v) <= a:
+            v = 0.0
+        self._shift_rate_ns = v
+        self._shift_pending_ns = rem
+        return d
 
     def stop(self) -> None:
         self._stop = True
@@ -148,6 +194,8 @@ class Periodic:
                 if max_cycles is not None and stats.cycles >= max_cycles:
                     break
                 deadline += period
+                if self._shift_pending_ns or self._shift_rate_ns:
+                    deadline += self._shift_step()
                 # Overrun: skip the slots already past, count them, re-align.
                 if end > deadline:
                     missed = (end - deadline) // period + 1
@@ -168,3 +216,59 @@ class Periodic:
                 with contextlib.suppress(Exception):
                     gc.collect()
         return stats
+
+
+class PhaseLock:
+    """Places the loop's cycle just ahead of the robot's, from the ages the driver reports.
+
+    The EGM driver answers each robot datagram with the newest target it has and
+    reports how long that target had been waiting (``RobotFeedback.target_age_us``,
+    both ends on the driver's clock: no clock is shared between hosts). With the
+    loop and the robot both at 250 Hz on independent clocks the wait is set by
+    their phase, anywhere in 0..4 ms, and a run's end-to-end latency with it. This
+    keeps the wait near ``margin`` (the margin absorbs the cycle's compute
+    jitter): every ``window`` ages it takes their circular mean (ages wrap at the
+    period: a target arriving just after a datagram waits almost a period) and
+    asks :meth:`Periodic.shift` for the difference (later when the targets wait
+    too long). Pure: fed ages, returns shifts.
+    """
+
+    def __init__(self, period_ns: int, margin_ns: int, window: int = 50) -> None:
+        if not 0 <= margin_ns < period_ns:
+            raise ValueError(f"margin {margin_ns} ns must be within the period {period_ns} ns")
+        self.period_ns = period_ns
+        self.margin_ns = margin_ns
+        self.window = window
+        self._c = 0.0
+        self._s = 0.0
+        self._n = 0
+        self.last_wait_ns: float | None = None  # circular mean of the last full window
+        self.shifts = 0
+
+    def reset(self) -> None:
+        """Forget the ages so far (they were measured while the phase moved)."""
+        self._c = self._s = 0.0
+        self._n = 0
+
+    def add(self, age_ns: float) -> int:
+        """One reported age; returns a shift to ask for (0: none yet)."""
+        if not 0.0 < age_ns < 4 * self.period_ns:
+            return 0  # no target used, or a stale one: says nothing about the phase
+        w = 2.0 * math.pi * (age_ns % self.period_ns) / self.period_ns
+        self._c += math.cos(w)
+        self._s += math.sin(w)
+        self._n += 1
+        if self._n < self.window:
+            return 0
+        angle = math.atan2(self._s, self._c) % (2.0 * math.pi)
+        self._c = self._s = 0.0
+        self._n = 0
+        wait = angle / (2.0 * math.pi) * self.period_ns
+        self.last_wait_ns = wait
+        err = wait - self.margin_ns
+        half = self.period_ns / 2
+        err = (err + half) % self.period_ns - half  # the shortest way round
+        if abs(err) < 0.02 * self.period_ns:
+            return 0  # within 80 µs at 250 Hz: leave it
+        self.shifts += 1
+        return int(err)

@@ -77,11 +77,14 @@ class RobotFeedback(Message):
     """What the robot controller reported in one EgmRobot datagram, in SI units.
 
     Version 2 adds the driver's side of the cycle: what it sent (after its
-    safety checks), why it holds, and the timing of the link.
+    safety checks), why it holds, and the timing of the link. Version 3 adds
+    ``target_age_us``: how long before this datagram the target the reply
+    carries had reached the driver (both on the driver's clock), which the loop
+    uses to place its cycle just ahead of the robot's.
     """
 
     TYPE_ID = 0x0103
-    VERSION = 2
+    VERSION = 3
     stamp_ns: int  # gateway clock at arrival of the datagram
     seq: int  # driver's own counter
     robot_seqno: int  # EGM header seqno of the robot (restarts per session)
@@ -104,3 +107,6 @@ class RobotFeedback(Message):
     hold_reason: str = ""  # why the driver holds or ramps ("" while streaming)
     period_us: float = 0.0  # arrival period of the robot's datagrams (this one − the last)
     reply_us: float = 0.0  # datagram in → reply out, driver clock
+    # datagram in − arrival of the target the reply carries, driver clock; 0 when no
+    # target was used (holding on none, ramping out)
+    target_age_us: float = 0.0

@@ -224,6 +224,7 @@ class EgmDriver:
         self._enabled = False
         self._held = threading.Event()
         self._cmd: Command | None = None
+        self._cmd_target: Setpoint | None = None  # the newest target when _cmd was decided
         self._seq = 0
         self._feedback: RobotFeedback | None = None
         self._feedback_event = threading.Event()
@@ -410,6 +411,7 @@ class EgmDriver:
         if cmd is None:
             return None
         self._cmd = cmd
+        self._cmd_target = target
         if (
             target is not None
             and target.wire is not None
@@ -424,8 +426,10 @@ class EgmDriver:
         measured = self._measured(dg)
         if arrival.kind == "session" or arrival.motion_start:
             self.streamer.reset(measured, rx_ns)
-        cmd = self.streamer.step(rx_ns, measured, self._target, self._enabled)
+        target = self._target
+        cmd = self.streamer.step(rx_ns, measured, target, self._enabled)
         self._cmd = cmd
+        self._cmd_target = target
         return self._encode(cmd, rx_ns)
 
     def _joint_body(
@@ -524,6 +528,13 @@ class EgmDriver:
             return None
         return Setpoint((*t.p_RH_m, *t.q_RH, track), None, t.stamp_ns, rx_ns, t.seq, t.hold)
 
+    def _target_age_us(self, cmd: Command, rx_ns: int) -> float:
+        """How long the target this reply streams had been at the driver (0: none)."""
+        t = self._cmd_target
+        if t is None or cmd.phase not in (Phase.STREAM, Phase.RAMP_IN) or t.rx_ns > rx_ns:
+            return 0.0
+        return (rx_ns - t.rx_ns) / 1e3
+
     def _publish_feedback(self, dg: RobotDatagram, cmd: Command, rx_ns: int, tx_ns: int) -> None:
         fb = dg.feedback
         pl = dg.planned
@@ -563,6 +574,7 @@ class EgmDriver:
             hold_reason=cmd.reason,
             period_us=self.link.last_period_ns / 1e3,
             reply_us=(tx_ns - rx_ns) / 1e3,
+            target_age_us=self._target_age_us(cmd, rx_ns),
         )
         self._feedback = feedback
         self._feedback_made += 1
