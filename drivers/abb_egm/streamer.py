@@ -28,8 +28,8 @@ position and the newest target handed in. Phases::
   position, per axis, at most the speed and acceleration a streamed target may
   have (the stream checks' limits and tolerances), braking so as to arrive at
   the target's own speed; it joins the stream when within one cycle of it, after
-  at least ``ramp_s``. Pose mode: a smoothstep blend of at least ``ramp_s``, long enough that it uses at
-  most half of each axis's speed limit.
+  at least ``ramp_s``. Pose mode: a smoothstep blend of at least ``ramp_s``,
+  long enough that it uses at most half of each axis's speed limit.
 * **STREAM**: the newest target, advanced along its speed feed-forward by its
   age (at most ``extrapolate_s``), with the feed-forward if enabled.
 * Every speed reference sent outside HOLD is within the speed limits and
