@@ -102,6 +102,34 @@ def test_inactive_driver_answers_and_holds():
         assert r.driver.feedback.hold_reason in ("inactive", "no target")
 
 
+def test_feedback_reports_how_long_the_streamed_target_waited():
+    # The loop's phase lock (gateway.rt.PhaseLock) is fed these ages: the time between
+    # the streamed target's arrival at the driver and the robot datagram it answers.
+    with rig() as r:
+        feeder = Feeder(r.driver, sine_a1(amplitude=0.05, hz=0.5)).start()
+        try:
+            r.wait_streaming()
+            ages: dict[int, float] = {}
+            deadline = time.monotonic() + 5.0
+            while len(ages) < 100 and time.monotonic() < deadline:
+                fb = r.driver.feedback
+                if fb is not None and fb.streaming:
+                    ages[fb.seq] = fb.target_age_us
+                time.sleep(0.001)
+        finally:
+            feeder.stop()
+        assert len(ages) >= 50
+        values = sorted(ages.values())
+        # A target every 4 ms, a datagram every 4 ms: waits of 0..4 ms (more when the host
+        # delays a target), never negative, never zero while streaming.
+        assert values[0] > 0.0
+        assert 0.0 < statistics.median(values) <= 4500.0
+        r.driver.deactivate()
+        wait_sent(r, 10)
+        fb = r.driver.feedback
+        assert fb is not None and not fb.streaming and fb.target_age_us == 0.0
+
+
 def test_deactivate_ramps_down_and_holds_then_close_is_idempotent():
     with rig() as r:
         feeder = Feeder(r.driver, sine_a1(amplitude=0.1, hz=1.0)).start()
