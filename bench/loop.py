@@ -89,6 +89,10 @@ def _end_to_end(timeout_s: float = 240.0) -> dict[str, Any]:
     cycles.sort()
     deadlines = np.array([c[0] for c in cycles], dtype=np.int64)
     lat = []
+    # Each sample's path in parts (ms): IMU → next cycle's deadline, the cycle's compute,
+    # the hop to the EGM driver (its arrival there, as the reply's age gives it), the wait
+    # there for the robot's datagram, the reply.
+    parts: list[tuple[float, float, float, float, float]] = []
     for t_rx in rx:
         k = np.searchsorted(deadlines, t_rx)  # the first cycle that begins after it arrived
         if k >= len(cycles):
@@ -101,12 +105,29 @@ def _end_to_end(timeout_s: float = 240.0) -> dict[str, Any]:
         if j >= len(t_target):
             break
         lat.append((reply_at[j] + reply[j] * 1e3 - t_rx) / 1e6)
+        parts.append(
+            (
+                (deadline - t_rx) / 1e6,
+                compute_us / 1e3,
+                (t_target[j] - out) / 1e6,
+                (reply_at[j] - t_target[j]) / 1e6,
+                reply[j] / 1e3,
+            )
+        )
     e2e = np.array(lat)
+    p = np.array(parts)
+    names = ("imu_to_cycle", "compute", "hop_to_driver", "wait_at_driver", "reply")
     return {
         "end_to_end_samples": int(e2e.size),
         "end_to_end_ms_median": round(float(np.median(e2e)), 3),
         "end_to_end_ms_p99": round(float(np.percentile(e2e, 99)), 3),
         "end_to_end_ms_max": round(float(e2e.max()), 3),
+        "end_to_end_parts_ms_median": {
+            n: round(float(np.median(p[:, i])), 3) for i, n in enumerate(names)
+        },
+        "end_to_end_parts_ms_p99": {
+            n: round(float(np.percentile(p[:, i], 99)), 3) for i, n in enumerate(names)
+        },
     }
 
 

@@ -407,7 +407,7 @@ class EgmDriver:
         if arrival.kind == "session" or arrival.motion_start:
             return None  # the streamer restarts from the measured position
         target = self._target
-        cmd = self.streamer.quick(rx_ns, target, self._enabled)
+        cmd = self.streamer.quick(rx_ns, target, self._enabled, arrival.cycles)
         if cmd is None:
             return None
         self._cmd = cmd
@@ -427,7 +427,7 @@ class EgmDriver:
         if arrival.kind == "session" or arrival.motion_start:
             self.streamer.reset(measured, rx_ns)
         target = self._target
-        cmd = self.streamer.step(rx_ns, measured, target, self._enabled)
+        cmd = self.streamer.step(rx_ns, measured, target, self._enabled, arrival.cycles)
         self._cmd = cmd
         self._cmd_target = target
         return self._encode(cmd, rx_ns)

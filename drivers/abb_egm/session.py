@@ -43,6 +43,9 @@ class Arrival:
 
     kind: str  # "new", "session", "dup", "late"
     motion_start: bool = False
+    # The robot's cycles since the last fresh datagram (its seqno advance, 1..4; 1 for the
+    # first of a session): how many of its cycles the reply's command has to cover.
+    cycles: int = 1
 
     @property
     def fresh(self) -> bool:
@@ -68,6 +71,7 @@ class LinkState:
         self._out_seqno = 0
         self.last_rx_ns: int | None = None
         self._last_fresh_ns: int | None = None
+        self._last_fresh_seqno: int | None = None
         self.last_period_ns = 0  # between the last two fresh datagrams of this session
         self.last: RobotDatagram | None = None
         # Robot states from the newest fresh datagram.
@@ -116,6 +120,10 @@ class LinkState:
         if self._last_fresh_ns is not None:
             self.last_period_ns = rx_ns - self._last_fresh_ns
         self._last_fresh_ns = rx_ns
+        cycles = 1
+        if kind == "new" and self._last_fresh_seqno is not None:
+            cycles = min(max((seqno - self._last_fresh_seqno) % 2**32, 1), 4)
+        self._last_fresh_seqno = seqno
         self.period.add(rx_ns)
         motion_start = mci is MciState.RUNNING and (
             kind == "session" or self.mci is not MciState.RUNNING
@@ -123,7 +131,7 @@ class LinkState:
         if motion_start:
             self.motion += 1
         self.mci = mci
-        return Arrival(kind, motion_start)
+        return Arrival(kind, motion_start, cycles)
 
     def complete(self, dg: RobotDatagram) -> None:
         """The replied-to datagram, validated completely: its states and counters."""
@@ -148,6 +156,7 @@ class LinkState:
         self._seq.add(seqno)
         self.period.reset()
         self._last_fresh_ns = None
+        self._last_fresh_seqno = None
         self.last_period_ns = 0
         self.mci = MciState.UNDEFINED
         return "session"

@@ -31,13 +31,14 @@ position and the newest target handed in. Phases::
   at least ``ramp_s``. Pose mode: a smoothstep blend of at least ``ramp_s``,
   long enough that it uses at most half of each axis's speed limit.
 * **STREAM**: the newest target, advanced along its speed feed-forward by its
-  age (at most ``extrapolate_s``), with the feed-forward if enabled.
-* Every speed reference sent outside HOLD is within the speed limits and
-  changed from the last one by at most the acceleration limits over the robot
-  cycles between them (two loop targets in one robot cycle would otherwise
-  change it by two targets' worth). So from
+  age (at most ``extrapolate_s``), with the feed-forward if enabled. So from
   the last target to rest a stale stream travels at most
   ``v·extrapolate_s + v²/2a`` per axis.
+* Every speed reference streamed or ramped in is within the speed limits and
+  changed from the last one by at most the acceleration limits over the time
+  since it, counting no more than the robot's cycles between the two datagrams
+  (two loop targets in one robot cycle would otherwise change it by two
+  targets' worth). A stop's reference decays at the limits by construction.
 
 Checks, each refusing the target (nothing of it is sent; a stop instead):
 finite values, the loop's ``UNREACHABLE`` verdict, position limits with
@@ -172,6 +173,7 @@ class _Streamer(ABC):
         self._pursuit_v: Vector = ()
         self._pursuit_t0 = -1
         self._delay_ns: int | None = None
+        self._robot_cycles: int | None = None  # of the step under way, if known
         # Counters for health and tests.
         self.refused = 0
         self.guard_trips = 0
@@ -215,9 +217,17 @@ class _Streamer(ABC):
         self._prev = None
 
     def step(
-        self, now_ns: int, measured: Vector, target: Setpoint | None, enabled: bool
+        self,
+        now_ns: int,
+        measured: Vector,
+        target: Setpoint | None,
+        enabled: bool,
+        cycles: int | None = None,
     ) -> Command:
-        """One robot cycle: the command to send. ``target`` is the newest (checked or not)."""
+        """One robot cycle: the command to send. ``target`` is the newest (checked or not);
+        ``cycles``: the robot's cycles since the datagram answered last (its seqno advance),
+        if known."""
+        self._robot_cycles = cycles
         if self._hold is None:
             self.reset(measured, now_ns)
         self._take(target)
@@ -250,7 +260,8 @@ class _Streamer(ABC):
 
         stopping = self.phase is Phase.RAMP_OUT
         cmd = self._command(now_ns, cur, "inactive" if not enabled else why)
-        if cmd.xd is not None and cmd.phase is not Phase.HOLD:
+        # (A stop's reference already decays at the limits, by the time elapsed.)
+        if cmd.xd is not None and cmd.phase in (Phase.STREAM, Phase.RAMP_IN):
             cmd = cmd._replace(xd=self._limit_speed_ref(cmd.xd, now_ns))
         # The end of a stop is guarded too: it may not jump (after the robot's own datagrams
         # were missing, the stop's course may be far from the last command: hold instead).
@@ -266,7 +277,9 @@ class _Streamer(ABC):
         self._last_xd = cmd.xd
         return cmd
 
-    def quick(self, now_ns: int, target: Setpoint | None, enabled: bool) -> Command | None:
+    def quick(
+        self, now_ns: int, target: Setpoint | None, enabled: bool, cycles: int | None = None
+    ) -> Command | None:
         """The command of a steady cycle, decided without the measured position.
 
         Steady: STREAM with the newest target fresh and accepted, or HOLD with
@@ -277,6 +290,7 @@ class _Streamer(ABC):
         """
         if self._hold is None:
             return None
+        self._robot_cycles = cycles
         if self.phase is Phase.STREAM:
             if (
                 not enabled
@@ -439,9 +453,10 @@ class _Streamer(ABC):
         """The speed reference as sent: within the speed limits, and changed from the
         last one by at most the acceleration limits over the cycles between them.
 
-        A streamed target's feed-forward is the newest target's: when two loop
-        targets fall into one robot cycle (the loop's timing jitter) it would
-        change by two targets' worth (1.5–1.8 × the limit was measured). The
+        Over the time since the last command, one to four cycles. A streamed
+        target's feed-forward is the newest target's: when two loop targets fall
+        into one robot cycle (the loop's timing jitter) it would change by two
+        targets' worth (1.5–1.8 × the limit was measured). The
         position stream is unaffected (each command is the target advanced to
         its own instant); the reference lags the target's by a cycle at most.
         Returns ``xd`` itself when it is within those limits.
@@ -633,7 +648,15 @@ class JointStreamer(_Streamer):
         prev = self._last_xd
         if prev is None or len(prev) != len(xd) or self._last is None:
             return self._clamp_rate(xd)
-        dt = self._cycles_since_last(now_ns) * self.config.cycle_s
+        # The real time since the last command (one to four cycles), and no more than the
+        # robot's own cycles between the two datagrams (its seqno): a datagram that
+        # arrived late covers one cycle of the robot's, not the time it took. (Rounding
+        # the time to whole cycles let a reference that lagged catch up at 8/7 of the limit
+        # when 6.5 ms rounded to two cycles.)
+        cycle = self.config.cycle_s
+        assert self._last is not None
+        n = 4 if self._robot_cycles is None else min(max(self._robot_cycles, 1), 4)
+        dt = min(max((now_ns - self._last[1]) * 1e-9, cycle), n * cycle)
         out = tuple(
             min(max(v, p - a * dt, -m), p + a * dt, m)
             for v, p, a, m in zip(xd, prev, self._accel, self._speed, strict=True)

@@ -94,3 +94,25 @@ def test_totals_add_up_over_sessions():
     arrive(link, dg(2), 10_004 * MS)
     assert link.total("lost") == 2 and link.session == 2
     assert 0 < link.loss_ratio < 1
+
+
+def test_each_fresh_datagram_says_how_many_robot_cycles_it_covers():
+    # Its seqno advance since the last fresh one (1..4), whatever its arrival time: the
+    # streamer limits the change of the speed reference over those cycles.
+    link = LinkState()
+    times = [0, 4, 14, 15, 20, 24, 48, 52]  # ms: late, bunched, a long gap
+    seqnos = [0, 1, 3, 4, 5, 4, 30, 31]  # one lost; a duplicate; a jump of 25
+    got = [
+        (a.kind, a.cycles)
+        for a in (arrive(link, dg(s), t * MS) for s, t in zip(seqnos, times, strict=True))
+    ]
+    assert got == [
+        ("session", 1),
+        ("new", 1),
+        ("new", 2),
+        ("new", 1),
+        ("new", 1),
+        ("dup", 1),
+        ("new", 4),
+        ("new", 1),
+    ]

@@ -185,7 +185,8 @@ def test_scaled_pressure_round_trip(z, temp):
     assert s is not None
     assert s.pressure_pa == pytest.approx(p, rel=1e-6)
     assert s.altitude_m == pytest.approx(z, abs=0.1)  # float32 hPa: ~0.6 Pa ≈ 5 cm
-    assert s.temperature_c == pytest.approx(temp, abs=0.005)
+    # centi-degrees on the wire: half a step, 0.005 °C, at most (hypothesis found 0.125)
+    assert s.temperature_c == pytest.approx(temp, abs=0.005 + 1e-9)
 
 
 def test_baro_reference_defaults_to_the_origin_and_refuses_nonsense():
