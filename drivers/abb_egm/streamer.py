@@ -451,12 +451,11 @@ class _Streamer(ABC):
 
     def _limit_speed_ref(self, xd: Vector, now_ns: int) -> Vector:
         """The speed reference as sent: within the speed limits, and changed from the
-        last one by at most the acceleration limits over the cycles between them.
+        last one by at most the acceleration limits over the time since it.
 
-        Over the time since the last command, one to four cycles. A streamed
-        target's feed-forward is the newest target's: when two loop targets fall
-        into one robot cycle (the loop's timing jitter) it would change by two
-        targets' worth (1.5–1.8 × the limit was measured). The
+        A streamed target's feed-forward is the newest target's: when two loop
+        targets fall into one robot cycle (the loop's timing jitter) it would
+        change by two targets' worth (1.5–1.8 × the limit was measured). The
         position stream is unaffected (each command is the target advanced to
         its own instant); the reference lags the target's by a cycle at most.
         Returns ``xd`` itself when it is within those limits.
@@ -654,7 +653,6 @@ class JointStreamer(_Streamer):
         # the time to whole cycles let a reference that lagged catch up at 8/7 of the limit
         # when 6.5 ms rounded to two cycles.)
         cycle = self.config.cycle_s
-        assert self._last is not None
         n = 4 if self._robot_cycles is None else min(max(self._robot_cycles, 1), 4)
         dt = min(max((now_ns - self._last[1]) * 1e-9, cycle), n * cycle)
         out = tuple(

@@ -17,6 +17,7 @@ import httpx
 import pytest
 
 from gateway.cell_files import emulated_cell_file
+from tests.rest_wait import wait_healthy
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 TOKEN = "e2e-operator-token-0123456789"
@@ -48,16 +49,8 @@ def test_an_operator_arms_over_rest_and_the_paper_scenario_touches_down(tmp_path
     auth = {"Authorization": f"Bearer {TOKEN}"}
     try:
         with httpx.Client(base_url=base, timeout=5.0) as api:
-            deadline = time.monotonic() + 60
-            while True:
-                assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
-                try:
-                    if api.get("/healthz").status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                assert time.monotonic() < deadline, "the REST API never came up"
-                time.sleep(0.2)
+            deadline = time.monotonic() + 60  # the later waits count from it too
+            wait_healthy(api, proc, lambda: proc.stdout.read() if proc.stdout else "", 60)
             # Mutations need the token.
             assert api.post("/api/arm").status_code == 401
             r = api.post("/api/scenario", json={"name": "paper"}, headers=auth)

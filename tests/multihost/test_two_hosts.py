@@ -35,6 +35,7 @@ import httpx
 import pytest
 
 from gateway.cell_files import free_port, multihost_cell_files
+from tests.rest_wait import wait_healthy
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 TOKEN = "multihost-operator-token-0123456789"
@@ -148,34 +149,37 @@ def test_the_paper_lands_with_the_drivers_on_another_host_through_a_router(
     procs: dict[str, subprocess.Popen[bytes]] = {}
     codes: dict[str, int] = {}
     try:
-        router_log = tmp_path / "router.out"
-        router = _start(
+
+        def launch(
+            name: str, argv: list[str], log: str, ready: str, timeout_s: float = 60.0
+        ) -> subprocess.Popen[bytes]:
+            # Registered before the wait: the finally below stops it whatever happens.
+            procs[name] = _start(argv, tmp_path / log, env)
+            _wait_text(tmp_path / log, ready, procs[name], timeout_s)
+            return procs[name]
+
+        launch(
+            "router",
             [*HILGW, "router", "--listen", f"tcp/127.0.0.1:{rport}",
              "--listen", f"tcp/{host_b.addr_a}:{rport}"],
-            router_log,
-            env,
+            "router.out",
+            "listening on",
         )  # fmt: skip
-        procs["router"] = router
-        _wait_text(router_log, "listening on", router, 60)
-        router_b_log = tmp_path / "router-b.out"
-        router_b = _start(
+        router_b = launch(
+            "router_b",
             ["ip", "netns", "exec", host_b.netns, *HILGW, "router",
              "--listen", f"tcp/127.0.0.1:{rport_b}", "--connect", f"tcp/{host_b.addr_a}:{rport}"],
-            router_b_log,
-            env,
+            "router-b.out",
+            "listening on",
         )  # fmt: skip
-        procs["router_b"] = router_b
-        _wait_text(router_b_log, "listening on", router_b, 60)
-
-        devices_log = tmp_path / "robot-pc.out"
-        devices = _start(
+        launch(
+            "devices",
             ["ip", "netns", "exec", host_b.netns, *HILGW, "run", "--role", "devices",
              "--config", str(robot_pc)],
-            devices_log,
-            env,
+            "robot-pc.out",
+            "devices started",
+            90,
         )  # fmt: skip
-        procs["devices"] = devices
-        _wait_text(devices_log, "devices started", devices, 90)
 
         gateway_log = tmp_path / "loop-pc.out"
         gateway = _start(
@@ -186,16 +190,7 @@ def test_the_paper_lands_with_the_drivers_on_another_host_through_a_router(
         base = f"http://127.0.0.1:{api_port}"
         auth = {"Authorization": f"Bearer {TOKEN}"}
         with httpx.Client(base_url=base, timeout=5.0) as api:
-            deadline = time.monotonic() + 60
-            while True:
-                assert gateway.poll() is None, gateway_log.read_text()[-3000:]
-                try:
-                    if api.get("/healthz").status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                assert time.monotonic() < deadline, "the REST API never came up"
-                time.sleep(0.2)
+            wait_healthy(api, gateway, lambda: gateway_log.read_text()[-3000:])
             r = api.post("/api/scenario", json={"name": "paper"}, headers=auth)
             assert r.status_code == 200, r.text
             deadline = time.monotonic() + 90
