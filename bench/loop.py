@@ -18,10 +18,10 @@ miss deadlines, a ratio near 1 says the loop adds nothing to them.
 the drivers and the loop fly the paper's scenario (``hilgw run --fly paper``),
 and from the run's recording, for every IMU sample of the flight: from its arrival on
 the MAVLink driver's socket (``rx_ns``) to the EGM reply that carries the target
-of the first loop cycle after it: the first reply whose target reached the EGM
-driver after that cycle's target left the loop (each robot feedback says how
-long its target had waited at the driver: ``target_age_us``), plus that
-datagram's reply time.
+of the first loop cycle after it (each robot feedback names the target its reply
+carried, ``target_stamp_ns``, and how long it had waited at the driver,
+``target_age_us``), plus that datagram's reply time; ``end_to_end_parts_ms_*``
+split it into parts that add up to it.
 All stamps are the host's CLOCK_MONOTONIC, taken by the processes themselves.
 (The latency a sample *would* see; with ``ideal_sensors`` the flight does not
 use it, which does not change the path's timing.)
@@ -40,8 +40,10 @@ import numpy as np
 
 from bench._perfect_cell import PerfectCell
 from gateway.loop import Mode
-from gateway.rt import Periodic, try_realtime
+from gateway.rt import Periodic, normal_scheduling, try_realtime
 from hilmsg.command import CommandKind
+
+_BURNER = "import os\nos.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\nwhile True: pass"
 
 DESCRIPTION = "loop lateness/missed deadlines at 250 Hz, idle and with one core loaded"
 
@@ -64,9 +66,9 @@ def _end_to_end(timeout_s: float = 240.0) -> dict[str, Any]:
         if proc.returncode != 0 or not recordings:
             return {"end_to_end_error": (proc.stdout + proc.stderr)[-500:]}
         imu_rx: list[int] = []
-        cycles: list[tuple[int, float]] = []  # (deadline, compute µs)
-        # (its target's arrival at the driver, reply µs, datagram arrival)
-        robot: list[tuple[int, float, int]] = []
+        deadlines: list[int] = []  # the armed cycles' stamps (their deadlines)
+        # (the carried target's stamp, its arrival at the driver, datagram in, reply µs)
+        replies: list[tuple[int, int, int, float]] = []
         for m in read_recording(recordings[-1]):
             d = m.data
             if not isinstance(d, dict):
@@ -74,59 +76,67 @@ def _end_to_end(timeout_s: float = 240.0) -> dict[str, Any]:
             if m.topic.endswith("sensors/imu"):
                 imu_rx.append(int(d["rx_ns"]))
             elif m.topic.endswith("loop/state") and d.get("armed"):
-                cycles.append((int(d["stamp_ns"]), float(d["compute_us"])))
-            elif m.topic.endswith("robot/feedback") and d.get("target_age_us", 0.0) > 0.0:
-                # When the target this reply carries reached the driver, and the reply.
-                t_in = int(d["stamp_ns"]) - int(d["target_age_us"] * 1e3)
-                robot.append((t_in, float(d.get("reply_us", 0.0)), int(d["stamp_ns"])))
+                deadlines.append(int(d["stamp_ns"]))
+            elif m.topic.endswith("robot/feedback") and d.get("target_stamp_ns", 0) > 0:
+                rx = int(d["stamp_ns"])
+                t_in = rx - round(float(d["target_age_us"]) * 1e3)
+                replies.append((int(d["target_stamp_ns"]), t_in, rx, float(d["reply_us"])))
+    return end_to_end_figures(imu_rx, deadlines, replies)
+
+
+_PARTS = ("imu_to_cycle", "cycle_to_driver", "wait_at_driver", "reply")
+
+
+def end_to_end_figures(
+    imu_rx: list[int], deadlines: list[int], replies: list[tuple[int, int, int, float]]
+) -> dict[str, Any]:
+    """Each IMU sample's path, from the recorded stamps.
+
+    ``replies``: (stamp of the loop target the reply carried, that target's arrival at the
+    driver, the robot datagram's arrival, reply µs), one per EGM reply that streamed a
+    target. A sample reaches the robot in the first reply carrying the target of the first
+    cycle that began after it, or of any later cycle (a later target reflects it too). Its
+    parts (ms) add up to the whole: the wait for that cycle's deadline, the cycle until its
+    target reached the driver (compute, publish, the Zenoh hop), the target's wait there
+    for the robot's datagram, the reply.
+    """
     rx = np.sort(np.array(imu_rx, dtype=np.int64))
-    robot.sort(key=lambda r: r[2])
-    # Targets reach the driver in order: the first reply whose target arrived after the
-    # reacting cycle's target left the loop carries that target (or a newer one).
-    t_target = np.maximum.accumulate(np.array([r[0] for r in robot], dtype=np.int64))
-    reply_at = np.array([r[2] for r in robot], dtype=np.int64)
-    reply = np.array([r[1] for r in robot])
-    cycles.sort()
-    deadlines = np.array([c[0] for c in cycles], dtype=np.int64)
-    lat = []
-    # Each sample's path in parts (ms): IMU → next cycle's deadline, the cycle's compute,
-    # the hop to the EGM driver (its arrival there, as the reply's age gives it), the wait
-    # there for the robot's datagram, the reply.
-    parts: list[tuple[float, float, float, float, float]] = []
+    dl = np.sort(np.array(deadlines, dtype=np.int64))
+    replies = sorted(replies, key=lambda r: r[2])  # by datagram arrival
+    # For a reply, the newest target stamp carried so far (targets are streamed in order, a
+    # reply that carries cycle k's target is the first to reflect every cycle up to k).
+    carried = np.maximum.accumulate(np.array([r[0] for r in replies], dtype=np.int64))
+    lat: list[float] = []
+    parts: list[tuple[float, float, float, float]] = []
     for t_rx in rx:
-        k = np.searchsorted(deadlines, t_rx)  # the first cycle that begins after it arrived
-        if k >= len(cycles):
-            break
+        k = int(np.searchsorted(dl, t_rx))  # the first cycle that begins after it arrived
         if k == 0:
-            continue
-        deadline, compute_us = cycles[k]
-        out = deadline + int(compute_us * 1e3)  # the cycle's target leaves the loop
-        j = np.searchsorted(t_target, out)  # the first reply carrying it
-        if j >= len(t_target):
+            continue  # before the armed flight
+        if k >= dl.size:
             break
-        lat.append((reply_at[j] + reply[j] * 1e3 - t_rx) / 1e6)
+        j = int(np.searchsorted(carried, dl[k]))  # the first reply carrying it (or newer)
+        if j >= len(replies):
+            break
+        _stamp, t_in, t_dg, reply_us = replies[j]
+        t_out = t_dg + reply_us * 1e3
+        lat.append((t_out - t_rx) / 1e6)
         parts.append(
-            (
-                (deadline - t_rx) / 1e6,
-                compute_us / 1e3,
-                (t_target[j] - out) / 1e6,
-                (reply_at[j] - t_target[j]) / 1e6,
-                reply[j] / 1e3,
-            )
+            ((dl[k] - t_rx) / 1e6, (t_in - dl[k]) / 1e6, (t_dg - t_in) / 1e6, reply_us / 1e3)
         )
+    if not lat:
+        return {"end_to_end_error": "no IMU sample reached a streamed EGM reply"}
     e2e = np.array(lat)
     p = np.array(parts)
-    names = ("imu_to_cycle", "compute", "hop_to_driver", "wait_at_driver", "reply")
     return {
         "end_to_end_samples": int(e2e.size),
         "end_to_end_ms_median": round(float(np.median(e2e)), 3),
         "end_to_end_ms_p99": round(float(np.percentile(e2e, 99)), 3),
         "end_to_end_ms_max": round(float(e2e.max()), 3),
         "end_to_end_parts_ms_median": {
-            n: round(float(np.median(p[:, i])), 3) for i, n in enumerate(names)
+            n: round(float(np.median(p[:, i])), 3) for i, n in enumerate(_PARTS)
         },
         "end_to_end_parts_ms_p99": {
-            n: round(float(np.percentile(p[:, i], 99)), 3) for i, n in enumerate(names)
+            n: round(float(np.percentile(p[:, i], 99)), 3) for i, n in enumerate(_PARTS)
         },
     }
 
@@ -211,7 +221,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {"duration_s": args.duration, "rate_hz": args.rate, "scheduling": sched}
     out.update(_phase(args.duration, args.rate, args.realtime))
     if not args.no_load:
-        burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        # An ordinary busy process (it drops the SCHED_FIFO it would inherit from here).
+        burner = subprocess.Popen([sys.executable, "-c", _BURNER])
         try:
             loaded = _phase(args.duration, args.rate, args.realtime)
         finally:
@@ -221,5 +232,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.no_e2e:
         out["end_to_end_ms_p99"] = None
     else:
+        # The flight starts as an operator starts it, from an ordinary shell: its processes
+        # set their own real-time policies (the loop, the EGM endpoint), nothing inherited.
+        normal_scheduling()
         out.update(_end_to_end())
     return out

@@ -68,6 +68,18 @@ def try_realtime(priority: int = 50) -> str:
     return f"SCHED_FIFO priority {priority}"
 
 
+def normal_scheduling() -> None:
+    """Back to SCHED_OTHER for the calling thread (and whatever it starts from now on).
+
+    A process started from a SCHED_FIFO thread inherits its policy: a busy child at the
+    loop's priority is not "load", it starves the cell's real-time threads and trips the
+    kernel's real-time throttling (stalls of up to a second).
+    """
+    if hasattr(os, "sched_setscheduler"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 class Periodic:
     """Runs ``step(slot, deadline_ns)`` every ``period`` until ``stop()`` or ``should_stop()``.
 

@@ -80,11 +80,14 @@ class RobotFeedback(Message):
     safety checks), why it holds, and the timing of the link. Version 3 adds
     ``target_age_us``: how long before this datagram the target the reply
     carries had reached the driver (both on the driver's clock), which the loop
-    uses to place its cycle just ahead of the robot's.
+    uses to place its cycle just ahead of the robot's. Version 4 adds
+    ``target_stamp_ns``: which loop target the reply carries (its ``stamp_ns``),
+    so the executed trajectory and the end-to-end latency are matched exactly to
+    the loop cycle that computed them.
     """
 
     TYPE_ID = 0x0103
-    VERSION = 3
+    VERSION = 4
     stamp_ns: int  # gateway clock at arrival of the datagram
     seq: int  # driver's own counter
     robot_seqno: int  # EGM header seqno of the robot (restarts per session)
@@ -110,3 +113,4 @@ class RobotFeedback(Message):
     # datagram in − arrival of the target the reply carries, driver clock; 0 when no
     # target was used (holding on none, ramping out)
     target_age_us: float = 0.0
+    target_stamp_ns: int = 0  # that target's own stamp (loop clock); 0 when target_age_us is

@@ -22,7 +22,8 @@ stores the newest and wakes the endpoint thread, which checks it against the
 limits and the targets before it and encodes it at once, between datagrams.
 
 Threads: the endpoint (``rt_priority``, SCHED_FIFO if allowed), the feedback
-dispatcher (one below), and the caller's. Everything that may hold the
+dispatcher (one below), and the caller's (``hilgw driver egm``: the health thread two
+below, the bus's threads three below). Everything that may hold the
 interpreter lock while the endpoint waits for it runs at real-time priority
 too, so an ordinary process preempting it cannot delay a reply.
 
@@ -551,6 +552,8 @@ class EgmDriver:
             q_sent = zero6
             track_sent = x[7]
         self._seq += 1
+        age_us = self._target_age_us(cmd, rx_ns)
+        carried = self._cmd_target if age_us else None
         feedback = RobotFeedback(
             stamp_ns=rx_ns,
             seq=self._seq,
@@ -574,7 +577,8 @@ class EgmDriver:
             hold_reason=cmd.reason,
             period_us=self.link.last_period_ns / 1e3,
             reply_us=(tx_ns - rx_ns) / 1e3,
-            target_age_us=self._target_age_us(cmd, rx_ns),
+            target_age_us=age_us,
+            target_stamp_ns=carried.stamp_ns if carried is not None else 0,
         )
         self._feedback = feedback
         self._feedback_made += 1

@@ -18,7 +18,7 @@ from drivers.abb_egm.schema import Profile
 from drivers.abb_egm.streamer import Phase
 from hilmsg.health import HealthState
 from hilmsg.lifecycle import LifecycleState
-from hilmsg.robot import MciState, MotorState, RapidState
+from hilmsg.robot import MciState, MotorState, RapidState, RobotJointTarget
 from sim_backends.abb_robot.emulator import RobotEmulatorConfig, SessionState
 from sim_backends.abb_robot.faults import FaultConfig
 from tests.drivers.abb_egm.rig import (
@@ -102,32 +102,46 @@ def test_inactive_driver_answers_and_holds():
         assert r.driver.feedback.hold_reason in ("inactive", "no target")
 
 
-def test_feedback_reports_how_long_the_streamed_target_waited():
+def test_feedback_reports_which_target_it_streamed_and_how_long_it_waited():
     # The loop's phase lock (gateway.rt.PhaseLock) is fed these ages: the time between
-    # the streamed target's arrival at the driver and the robot datagram it answers.
+    # the streamed target's arrival at the driver and the robot datagram it answers; the
+    # end-to-end bench and the report match replies to the loop's cycles by the stamp.
     with rig() as r:
-        feeder = Feeder(r.driver, sine_a1(amplitude=0.05, hz=0.5)).start()
+        feeder = Feeder(r.driver, sine_a1(amplitude=0.05, hz=0.5))
+        submitted: set[int] = set()
+
+        def note(target: RobotJointTarget) -> RobotJointTarget:
+            submitted.add(target.stamp_ns)
+            return target
+
+        feeder.modify = note
+        feeder.start()
         try:
             r.wait_streaming()
-            ages: dict[int, float] = {}
+            seen: dict[int, tuple[float, int, int]] = {}
             deadline = time.monotonic() + 5.0
-            while len(ages) < 100 and time.monotonic() < deadline:
+            while len(seen) < 100 and time.monotonic() < deadline:
                 fb = r.driver.feedback
                 if fb is not None and fb.streaming:
-                    ages[fb.seq] = fb.target_age_us
+                    seen[fb.seq] = (fb.target_age_us, fb.target_stamp_ns, fb.stamp_ns)
                 time.sleep(0.001)
         finally:
             feeder.stop()
-        assert len(ages) >= 50
-        values = sorted(ages.values())
+        assert len(seen) >= 50
+        values = sorted(age for age, _, _ in seen.values())
         # A target every 4 ms, a datagram every 4 ms: waits of 0..4 ms (more when the host
         # delays a target), never negative, never zero while streaming.
         assert values[0] > 0.0
         assert 0.0 < statistics.median(values) <= 4500.0
+        for age, stamp, rx in seen.values():
+            assert stamp in submitted  # one of the targets the feeder sent, by its stamp
+            assert stamp <= rx - age * 1e3 + 1e3  # stamped before it reached the driver
+        assert len({stamp for _, stamp, _ in seen.values()}) >= 0.8 * len(seen)
         r.driver.deactivate()
         wait_sent(r, 10)
         fb = r.driver.feedback
         assert fb is not None and not fb.streaming and fb.target_age_us == 0.0
+        assert fb.target_stamp_ns == 0
 
 
 def test_deactivate_ramps_down_and_holds_then_close_is_idempotent():
