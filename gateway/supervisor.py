@@ -72,6 +72,12 @@ class Child:
         return None if self.proc is None else self.proc.pid
 
 
+# The emulated devices stand for machines of their own (a robot controller is a hard real-time
+# system): above every gateway thread (loop 50, EGM endpoint 30), so that their clocks do not
+# wait behind the gateway on a shared host. They use ~30 % of a core, in bursts of < 1 ms.
+EMULATED_CELL_PRIORITY = 60
+
+
 def hilgw_argv() -> list[str]:
     """How to start ``hilgw`` again: this interpreter and this package (no PATH lookup)."""
     return [sys.executable, "-m", "gateway.cli"]
@@ -86,9 +92,10 @@ def child_specs(cfg: CellConfig, cell_file: Path) -> list[Child]:
         bus_args += ["--zenoh-connect", ep]
     children: list[Child] = []
     if cfg.any_emulated:
-        children.append(
-            Child("cell", [*base, "emulate", "cell", "--config", str(cell_file)], required=True)
-        )
+        cell = [*base, "emulate", "cell", "--config", str(cell_file)]
+        if cfg.loop.realtime:
+            cell += ["--rt-priority", str(EMULATED_CELL_PRIORITY)]
+        children.append(Child("cell", cell, required=True))
     r = cfg.robot
     lo, hi = r.track_travel_m
     egm = [

@@ -17,6 +17,7 @@ SIGTERM: ramp down, hold, release the socket, close Zenoh.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import signal
 import sys
@@ -96,7 +97,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=RT_PRIORITY,
         help="SCHED_FIFO priority of the UDP thread (default %(default)s; without the "
-        "privilege it falls back to normal scheduling and says so)",
+        "privilege it falls back to normal scheduling and says so); the driver's other "
+        "threads run 1-3 below it",
     )
     g.add_argument(
         "--no-gc-freeze",
@@ -169,6 +171,24 @@ class StopSignal:
         self._old.clear()
 
 
+# The bus's threads (Zenoh's own and the subscription's drain thread, which hand each target
+# over) run this far below the endpoint, under the feedback dispatcher and the health thread.
+BUS_PRIORITY_BELOW = 3
+
+
+def _realtime_bus_threads(rt_priority: int) -> None:
+    """SCHED_FIFO for the threads the bus is about to start: this thread's policy, which they
+    inherit. As ordinary threads on a loaded host they held a target back for 5-17 ms
+    before the endpoint saw it (``hilgw bench loop``: ``cycle_to_driver`` p99)."""
+    if rt_priority <= BUS_PRIORITY_BELOW:
+        return
+    import os
+
+    with contextlib.suppress(OSError, AttributeError):
+        prio = rt_priority - BUS_PRIORITY_BELOW
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+
+
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=getattr(logging, str(args.log_level).upper(), logging.INFO),
@@ -195,6 +215,7 @@ def run(args: argparse.Namespace) -> int:
             from hilmsg.keys import Keys
 
             listen = tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",))
+            _realtime_bus_threads(cfg.rt_priority)
             bus = ZenohBus(BusConfig(listen=listen, connect=tuple(args.zenoh_connect)))
             node = EgmNode(bus, cfg, Keys(args.cell), process=args.process)
             node.start(activate=not args.inactive)

@@ -51,6 +51,14 @@ def register_emulator(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument("--config", type=Path, default=None, help="cell file (default: emulated cell)")
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the whole process, every device thread (0: normal). "
+        "The devices it plays are real-time machines of their own: their clocks must not "
+        "wait behind the gateway's processes on a shared host",
+    )
     p.add_argument("--log-level", default="INFO")
     p.set_defaults(func=run)
 
@@ -100,6 +108,20 @@ class DeviceMonitor:
                 log.exception("device monitor")
 
 
+def _realtime(priority: int) -> str:
+    """SCHED_FIFO for this thread before the devices' threads start (they inherit it), and
+    a short GIL switch interval: a device thread must not wait 5 ms (CPython's default) for
+    the interpreter while another device's thread holds it."""
+    import sys
+
+    sys.setswitchinterval(0.0005)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return f"SCHED_FIFO {priority} unavailable ({exc}): normal scheduling"
+    return f"SCHED_FIFO {priority} (every device thread)"
+
+
 def run(args: argparse.Namespace) -> int:
     # Composition at the command's edge: the cell file is the gateway's vocabulary.
     from gateway.cell import build_geometry
@@ -113,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
     geom = build_geometry(cfg)
     cell = EmulatedCell(cell_emulator_config(cfg, geom, seed=args.seed), geom.robot)
     stop = threading.Event()
+    if args.rt_priority > 0:
+        log.info("emulated cell scheduling: %s", _realtime(args.rt_priority))
 
     def on_signal(_sig: int, _frame: FrameType | None) -> None:
         set_from_signal(stop)
