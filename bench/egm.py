@@ -12,11 +12,16 @@ Three processes besides this one:
   from a 250 Hz target publisher (``python -m bench.egm --publish-targets``);
 * the peer: abb-robot-client's ``EGM`` class in the plain loop a Python user
   writes (``receive_from_robot`` → ``send_to_robot``), ``python -m bench.egm --peer``.
-  Its only change: it binds 127.0.0.1 instead of every interface.
+  Its only change: it binds 127.0.0.1 instead of every interface;
+* the floor (``floor_…`` keys): the least a sensor can do in Python on this
+  machine, ``python -m bench.egm --floor PRIORITY``: a blocking ``recvfrom``, a
+  reply built from a header and a body encoded once, ``sendto``, at our
+  driver's SCHED_FIFO priority with the garbage collector off. What it misses
+  and how late it answers is the machine's, not a driver's.
 
 The emulated controller runs here and drives one sensor at a time, in
-alternating chunks (ours, peer, peer, ours, …) so both see the same machine
-load. Defaults: 60 s each; ``--soak``: 10 minutes each (not for CI).
+alternating chunks (ours, peer, floor, floor, peer, ours, …) so all see the same
+machine load. Defaults: 60 s each; ``--soak``: 10 minutes each (not for CI).
 """
 
 from __future__ import annotations
@@ -69,6 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "sleeps; at SCHED_FIFO a spinning instrument starves a sensor sharing its core)",
     )
     parser.add_argument("--no-peer", action="store_true", help="measure our driver only")
+    parser.add_argument("--no-floor", action="store_true", help="without the machine's floor")
     parser.add_argument("--no-zenoh", action="store_true", help="driver without the bus (holds)")
 
 
@@ -145,6 +151,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     results: dict[str, dict[str, list[int]]] = {
         "ours": {"lat": [], "missed": [], "sent": []},
         "peer": {"lat": [], "missed": [], "sent": []},
+        "floor": {"lat": [], "missed": [], "sent": []},
     }
     load_start = os.getloadavg()[0]
     driver: subprocess.Popen[str] | None = None
@@ -167,7 +174,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             peer, peer_port = _spawn([py, "-m", "bench.egm", "--peer"], r"peer on (\d+)")
             procs.append(peer)
             ports["peer"] = peer_port
-        order = ["ours", "peer"] if "peer" in ports else ["ours"]
+        if not args.no_floor:
+            prio = str(max(args.rt_priority, 0))
+            floor, floor_port = _spawn([py, "-m", "bench.egm", "--floor", prio], r"floor on (\d+)")
+            procs.append(floor)
+            ports["floor"] = floor_port
+        order = [name for name in ("ours", "peer", "floor") if name in ports]
         for i in range(rounds):
             for name in order if i % 2 == 0 else order[::-1]:
                 robot = EmulatedRobot(replace(base, sensor_port=ports[name]))
@@ -216,6 +228,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             report["peer_over_ours_p99"] = round(
                 report["peer_reply_us_p99"] / report["reply_us_p99"], 3
             )
+    if not args.no_floor:
+        report.update(side("floor", "floor_"))
+        for q in ("median", "p99"):
+            if report[f"floor_reply_us_{q}"] > 0:
+                ratio = report[f"reply_us_{q}"] / report[f"floor_reply_us_{q}"]
+                report[f"ours_over_floor_{q}"] = round(ratio, 3)
     return report
 
 
@@ -251,6 +269,50 @@ def _peer_main() -> int:
         if ok and state.joint_angles is not None:
             egm.send_to_robot(state.joint_angles, external_joints=state.external_axes)
     egm.close()
+    return 0
+
+
+def _floor_main(priority: int) -> int:
+    """The least a sensor can do: answer each datagram at once with a fixed joint target."""
+    import gc
+    import signal
+
+    from drivers.abb_egm.codec import EgmCodec
+
+    codec = EgmCodec()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.1)
+    running = True
+
+    def stop(_signum: int, _frame: Any) -> None:
+        nonlocal running
+        running = False
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as exc:
+            print(f"floor: SCHED_FIFO {priority} unavailable ({exc})", file=sys.stderr)
+    gc.disable()
+    print(f"floor on {sock.getsockname()[1]}", flush=True)
+    body: bytes | None = None
+    seqno = 0
+    while running:
+        try:
+            data, addr = sock.recvfrom(65535)
+        except TimeoutError:
+            continue
+        if body is None:  # hold the robot where it is (the bench starts every session there)
+            fb = codec.decode_robot(data).feedback
+            if fb is None or fb.joints_rad is None:
+                continue
+            body = codec.encode_sensor_joints_body(fb.joints_rad, fb.external or ())
+        seqno += 1
+        sock.sendto(codec.sensor_header(seqno, seqno * 4) + body, addr)
+    sock.close()
     return 0
 
 
@@ -298,6 +360,10 @@ def _publish_main(endpoint: str) -> int:
 if __name__ == "__main__":
     if len(sys.argv) >= 2 and sys.argv[1] == "--peer":
         raise SystemExit(_peer_main())
+    if len(sys.argv) >= 3 and sys.argv[1] == "--floor":
+        raise SystemExit(_floor_main(int(sys.argv[2])))
     if len(sys.argv) >= 3 and sys.argv[1] == "--publish-targets":
         raise SystemExit(_publish_main(sys.argv[2]))
-    raise SystemExit("usage: python -m bench.egm --peer | --publish-targets ENDPOINT")
+    raise SystemExit(
+        "usage: python -m bench.egm --peer | --floor PRIORITY | --publish-targets ENDPOINT"
+    )
