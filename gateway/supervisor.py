@@ -74,7 +74,7 @@ class Child:
 
 # The emulated devices stand for machines of their own (a robot controller is a hard real-time
 # system): above every gateway thread (loop 50, EGM endpoint 30), so that their clocks do not
-# wait behind the gateway on a shared host. They use ~30 % of a core, in bursts of < 1 ms.
+# wait behind the gateway on a shared host. They use ~30 % of a core (docs/deployment.md).
 EMULATED_CELL_PRIORITY = 60
 
 

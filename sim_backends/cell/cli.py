@@ -53,7 +53,7 @@ def register_emulator(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument(
         "--rt-priority",
-        type=int,
+        type=_priority,
         default=0,
         help="SCHED_FIFO priority of the whole process, every device thread (0: normal). "
         "The devices it plays are real-time machines of their own: their clocks must not "
@@ -61,6 +61,13 @@ def register_emulator(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     )
     p.add_argument("--log-level", default="INFO")
     p.set_defaults(func=run)
+
+
+def _priority(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"{value}: a SCHED_FIFO priority is 1..99 (0: normal)")
+    return value
 
 
 class DeviceMonitor:
