@@ -72,3 +72,20 @@ print(seen[0], os.sched_getparam(0).sched_priority, sys.getswitchinterval())
     policy, prio, switch = out.stdout.split()
     assert int(policy) == os.SCHED_FIFO and int(prio) == 7
     assert float(switch) == pytest.approx(0.0005)
+
+
+@needs_fifo
+def test_the_egm_driver_s_bus_threads_run_real_time_just_below_its_endpoint():
+    code = """
+import os, threading
+from drivers.abb_egm.cli import BUS_PRIORITY_BELOW, _realtime_bus_threads
+_realtime_bus_threads(30)
+seen = []
+t = threading.Thread(target=lambda: seen.append(
+    (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)))
+t.start(); t.join()
+print(seen[0][0], seen[0][1], BUS_PRIORITY_BELOW)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    policy, prio, below = map(int, out.stdout.split())
+    assert policy == os.SCHED_FIFO and prio == 30 - below and 0 < below < 30
