@@ -30,9 +30,11 @@ import argparse
 import math
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -240,10 +242,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 # --- helper processes (python -m bench.egm --peer | --publish-targets ENDPOINT) ----------------
 
 
+def _stop_on_signal() -> threading.Event:
+    """Set on SIGTERM (the bench's clean stop) or Ctrl-C."""
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    return stop
+
+
 def _peer_main() -> int:
     """abb-robot-client's EGM in a plain loop: receive, answer with the measured joints."""
-    import signal
-
     from abb_robot_client.egm import EGM
 
     class LoopbackEGM(EGM):  # type: ignore[misc]
@@ -255,16 +263,9 @@ def _peer_main() -> int:
             self.count = 0
 
     egm = LoopbackEGM()
-    running = True
-
-    def stop(_signum: int, _frame: Any) -> None:
-        nonlocal running
-        running = False
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    stop = _stop_on_signal()
     print(f"peer on {egm.socket.getsockname()[1]}", flush=True)
-    while running:
+    while not stop.is_set():
         ok, state = egm.receive_from_robot(timeout=0.1)
         if ok and state.joint_angles is not None:
             egm.send_to_robot(state.joint_angles, external_joints=state.external_axes)
@@ -275,7 +276,6 @@ def _peer_main() -> int:
 def _floor_main(priority: int) -> int:
     """The least a sensor can do: answer each datagram at once with a fixed joint target."""
     import gc
-    import signal
 
     from drivers.abb_egm.codec import EgmCodec
 
@@ -283,14 +283,7 @@ def _floor_main(priority: int) -> int:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.settimeout(0.1)
-    running = True
-
-    def stop(_signum: int, _frame: Any) -> None:
-        nonlocal running
-        running = False
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    stop = _stop_on_signal()
     if priority > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -300,7 +293,7 @@ def _floor_main(priority: int) -> int:
     print(f"floor on {sock.getsockname()[1]}", flush=True)
     body: bytes | None = None
     seqno = 0
-    while running:
+    while not stop.is_set():
         try:
             data, addr = sock.recvfrom(65535)
         except TimeoutError:
@@ -318,9 +311,6 @@ def _floor_main(priority: int) -> int:
 
 def _publish_main(endpoint: str) -> int:
     """The loop's stand-in: 250 Hz joint targets on Zenoh (a slow sine on A1)."""
-    import signal
-    import threading
-
     from hilmsg.bus import BusConfig, ZenohBus
     from hilmsg.keys import Keys
     from hilmsg.robot import RobotJointTarget, Verdict
@@ -328,9 +318,7 @@ def _publish_main(endpoint: str) -> int:
 
     q0 = RobotEmulatorConfig().initial_joints_rad
     track0 = RobotEmulatorConfig().initial_track_m
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop = _stop_on_signal()
     bus = ZenohBus(BusConfig(connect=(endpoint,)))
     try:
         pub = bus.publisher(Keys("bench").robot_joint_targets, RobotJointTarget)
