@@ -29,7 +29,7 @@ from typing import Any
 from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
 from drivers.abb_egm.limits import JointLimits
 from hilmsg.errors import ConfigError
-from hilmsg.signals import set_from_signal
+from hilmsg.signals import set_from_signal, wait
 
 # Measured with `hilgw bench egm` (BENCHMARKS.md): on a shared 2-core host these take the
 # reply's p99 from ~2.5 ms to under 1 ms; the library's own defaults leave both off.
@@ -224,7 +224,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"hilgw driver egm: udp {host}:{port}, controller {cfg.controller_host}", flush=True)
         deadline = time.monotonic() + args.duration_s if args.duration_s > 0 else None
         period = args.status_s if args.status_s > 0 else 0.5
-        while not stop.event.wait(period):
+        while not wait(stop.event, period):
             if driver.state.name == "ERROR":
                 print(
                     f"hilgw driver egm: endpoint failed: {driver.endpoint.error}", file=sys.stderr

@@ -20,7 +20,7 @@ from types import FrameType
 from typing import Any
 
 from hilmsg.errors import ConfigError
-from hilmsg.signals import set_from_signal
+from hilmsg.signals import set_from_signal, wait
 
 
 def register_driver(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -199,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
                 if left <= 0:
                     break
                 timeout = left if timeout is None else min(timeout, left)
-            if stop.wait(timeout) or every is None:
+            if wait(stop, timeout) or every is None:
                 continue
             h = driver.last_health
             if h is not None:

@@ -23,7 +23,7 @@ import time
 from types import FrameType
 
 from hilmsg.errors import ConfigError
-from hilmsg.signals import set_from_signal
+from hilmsg.signals import set_from_signal, wait
 
 
 def register_driver(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -181,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
                 if left <= 0:
                     break
                 timeout = left if timeout is None else min(timeout, left)
-            if stop.wait(timeout) or every is None:
+            if wait(stop, timeout) or every is None:
                 continue
             if driver.error is not None:
                 print(

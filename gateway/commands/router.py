@@ -16,7 +16,7 @@ import threading
 from types import FrameType
 
 from hilmsg.bus import BusConfig, ZenohBus
-from hilmsg.signals import set_from_signal
+from hilmsg.signals import set_from_signal, wait
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     bus = ZenohBus(cfg)
     print(f"hilgw router: listening on {', '.join(cfg.listen)}", flush=True)
     try:
-        stop.wait()
+        wait(stop)
     finally:
         bus.close()
     return 0

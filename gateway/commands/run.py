@@ -38,7 +38,7 @@ from hilmsg.bus import ZenohBus
 from hilmsg.errors import ConfigError, HilError, NotReady
 from hilmsg.keys import Keys
 from hilmsg.mission import MissionEvent, Phase
-from hilmsg.signals import set_from_signal
+from hilmsg.signals import set_from_signal, wait
 
 log = logging.getLogger("hilgw.run")
 
@@ -243,8 +243,7 @@ def run(args: argparse.Namespace) -> int:
             if args.exit:
                 return code
         print("hilgw run: serving; Ctrl-C stops the cell", flush=True)
-        while not stop.wait(0.5):
-            pass
+        wait(stop)
         return code
     except HilError as exc:
         print(f"hilgw run: {exc}", file=sys.stderr)
@@ -300,8 +299,7 @@ def run_devices(cfg: CellConfig, cell_file: Path, logs: Path, stop: threading.Ev
         )
         sup.start()
         print("hilgw run: devices started; Ctrl-C stops them", flush=True)
-        while not stop.wait(0.5):
-            pass
+        wait(stop)
         return 1 if failed else 0
     finally:
         stopped = sup.stop()
@@ -409,7 +407,7 @@ def fly(
     st = service.status()
     ok = flight.touchdown is not None and st.phase != Phase.ABORT.name
     print(f"hilgw run: {'TOUCHDOWN' if ok else 'no touchdown'} (phase {st.phase})", flush=True)
-    if reports.done.wait(60.0) and reports.last is not None:
+    if wait(reports.done, 60.0) and reports.last is not None:
         r = reports.last
         print(f"hilgw run: report {r.report_md}", flush=True)
         summary = {

@@ -28,6 +28,7 @@ from drivers.abb_egm.cli import StopSignal
 from drivers.abb_egm.limits import JointLimits
 from drivers.abb_egm.schema import Profile
 from hilmsg.errors import ConfigError
+from hilmsg.signals import wait
 from sim_backends.abb_robot.emulator import EmulatedRobot, RobotEmulatorConfig
 from sim_backends.abb_robot.faults import FaultConfig
 from sim_backends.abb_robot.model import MotionParams
@@ -141,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         )
         elapsed = 0.0
         period = args.status_s if args.status_s > 0 else 0.5
-        while not stop.event.wait(period):
+        while not wait(stop.event, period):
             elapsed += period
             if robot.error is not None:
                 print(f"hilgw emulate robot: failed: {robot.error}", file=sys.stderr)

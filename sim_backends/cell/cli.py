@@ -32,7 +32,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING
 
-from hilmsg.signals import set_from_signal
+from hilmsg.signals import set_from_signal, wait
 
 if TYPE_CHECKING:
     from sim_backends.cell.emulator import EmulatedCell
@@ -156,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
     thread = threading.Thread(target=monitor.run, args=(monitor_stop,), name="monitor")
     thread.start()
     try:
-        stop.wait(args.duration)
+        wait(stop, args.duration)
         log.info(
             "stopping (%s): parent pid %s, expected %s",
             "signal" if stop.is_set() else "duration",

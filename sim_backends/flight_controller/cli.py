@@ -22,7 +22,7 @@ from types import FrameType
 from typing import TYPE_CHECKING
 
 from hilmsg.errors import ConfigError
-from hilmsg.signals import set_from_signal
+from hilmsg.signals import set_from_signal, wait
 
 if TYPE_CHECKING:
     from sim_backends.flight_controller.emulator import FcEmulatorConfig
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
                 if left <= 0:
                     break
                 timeout = min(timeout, left)
-            if stop.wait(timeout):
+            if wait(stop, timeout):
                 break
             c = emu.core
             print(

@@ -28,6 +28,8 @@ from dataclasses import fields
 from types import FrameType
 from typing import TYPE_CHECKING
 
+from hilmsg.signals import set_from_signal, wait
+
 if TYPE_CHECKING:
     from sim_backends.netfault.proxy import LinkFaults
 
@@ -101,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
 
     def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        stop.set()
+        set_from_signal(stop)  # not stop.set(): see hilmsg.signals
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
@@ -115,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         if deadline is not None:
             deadline.daemon = True
             deadline.start()
-        while not stop.wait(args.status_s if args.status_s > 0 else None):
+        while not wait(stop, args.status_s if args.status_s > 0 else None):
             s = proxy.stats()
             for name, d in (("up", s.upstream), ("down", s.downstream)):
                 print(

@@ -19,6 +19,8 @@ import threading
 import time
 from types import FrameType
 
+from hilmsg.signals import set_from_signal
+
 
 def register_emulator(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
@@ -106,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
 
     def on_signal(_signum: int, _frame: FrameType | None) -> None:
-        stop.set()
+        set_from_signal(stop)  # not stop.set(): see hilmsg.signals
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:

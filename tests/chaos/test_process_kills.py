@@ -38,6 +38,7 @@ Figures: ``-s`` prints one ``chaos:`` line per case (docs/reliability.md).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -237,6 +238,23 @@ def _alive(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
+def _stacks(run: Run, names: list[str]) -> str:
+    """Where the stuck children are: SIGABRT makes each dump its threads (PYTHONFAULTHANDLER)."""
+    masks = []
+    for name in names:
+        pid = run.pids[name]
+        for task in sorted(Path(f"/proc/{pid}/task").glob("*")):
+            with contextlib.suppress(OSError):
+                lines = (task / "status").read_text().splitlines()
+                sig = [ln for ln in lines if ln.startswith(("Name", "Sig", "ShdPnd"))]
+                masks.append(f"{name} task {task.name}: " + " | ".join(sig))
+    for name in names:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(run.pids[name], signal.SIGABRT)
+    time.sleep(1.0)
+    return "\n".join(masks) + "\n" + run.logs()
+
+
 def _stop(run: Run) -> str:
     if run.proc.poll() is None:
         run.proc.send_signal(signal.SIGTERM)
@@ -301,7 +319,8 @@ def test_a_process_killed_in_approach_leaves_the_cell_safe(victim: str, tmp_path
         if victim == "gateway":
             left = [c for c in CHILDREN if _alive(run.pids[c])]
             while left:
-                assert time.monotonic() < t0 + CHILDREN_EXIT_MAX_S, f"still running: {left}"
+                if time.monotonic() >= t0 + CHILDREN_EXIT_MAX_S:
+                    raise AssertionError(f"still running: {left}\n{_stacks(run, left)}")
                 time.sleep(0.05)
                 left = [c for c in CHILDREN if _alive(run.pids[c])]
             figures["children_exit_s"] = time.time() - t_kill
