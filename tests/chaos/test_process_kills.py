@@ -335,8 +335,15 @@ def test_a_process_killed_in_approach_leaves_the_cell_safe(victim: str, tmp_path
 
             st = _until("the abort latched", reported, t0 + REPORT_MAX_S + 1.0)
             figures["abort_latched_s"] = st["abort"]["at_unix"] - t_kill
-            row = next(p for p in st["processes"] if p["name"] == want)
-            assert row["running"] is False and row["exit_code"] == -9, row
+
+            # The abort may latch on the lost liveliness token a moment before the
+            # supervisor's watcher (0.1 s poll) has reaped the process: poll the row too.
+            def exited() -> dict[str, Any] | None:
+                row = next(p for p in run.status()["processes"] if p["name"] == want)
+                return row if row["running"] is False else None
+
+            row = _until("the supervisor sees the exit", exited, t0 + REPORT_MAX_S + 1.0)
+            assert row["exit_code"] == -9, row
         if victim == "cell":
 
             def offline() -> dict[str, Any] | None:
