@@ -37,7 +37,7 @@ from controller.scenario_spec import ScenarioSpec, realize
 from controller.sensor_models import Noise, deck_report_measure
 from controller.so3 import mat_from_euler
 from controller.vehicle import Idx, VehicleModel
-from gateway.sensor_mapping import SensorMapper
+from gateway.sensor_mapping import NO_OFFSET, HeadOffset, SensorMapper
 from hilmsg.mission import DeckReport, MissionEvent, Phase
 from hilmsg.sensors import AttitudeSample, BaroSample, GpsFix, ImuSample, LandingTargetFix
 
@@ -112,22 +112,29 @@ class EstimatedFlight:
         baro: Sequence[BaroSample],
         attitude: Sequence[AttitudeSample],
         landing: Sequence[LandingTargetFix],
+        head_offset: Callable[[int], HeadOffset] | None = None,
     ) -> list[MissionEvent]:
         """One period from scenario time ``t`` (s); ``now_ns`` the gateway clock. Returns the
         flight computer's events. Samples are in the cell frame, as the drivers publish them;
-        ``head_attitude(stamp_ns)`` is the head's R_CH at an IMU sample's stamp."""
+        ``head_attitude(stamp_ns)`` is the head's R_CH at an IMU sample's stamp;
+        ``head_offset(stamp_ns)`` the deck allocation's shift of the head in the cell at the
+        instant the head was commanded to (``gateway.sensor_mapping``; None: no shift)."""
         m = self.mapper
+        lag = self.head_lag_ns
+
+        def off(stamp_ns: int) -> HeadOffset:
+            return NO_OFFSET if head_offset is None else head_offset(stamp_ns - lag)
+
         x = self.x
         airframe = (
             (float(x[Idx.PHI]), float(x[Idx.THETA]), float(x[Idx.PSI])),
             (float(x[Idx.P]), float(x[Idx.Q]), float(x[Idx.R])),
         )
-        lag = self.head_lag_ns
         out = self.fc.step(
             now_ns * 1e-9,
-            [_earlier(m.imu(s, head_attitude(s.stamp_ns)), lag) for s in imu],
-            [_earlier(m.gps(s), lag) for s in gps],
-            [_earlier(m.baro(s), lag) for s in baro],
+            [_earlier(m.imu(s, head_attitude(s.stamp_ns), off(s.stamp_ns)), lag) for s in imu],
+            [_earlier(m.gps(s, off(s.stamp_ns)), lag) for s in gps],
+            [_earlier(m.baro(s, off(s.stamp_ns)), lag) for s in baro],
             [_earlier(m.landing(s), lag) for s in landing],
             self._report(t, now_ns),
             [_earlier(m.attitude(s), lag) for s in attitude],

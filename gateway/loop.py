@@ -66,7 +66,7 @@ from gateway.cell import CellGeometry
 from gateway.config import CellConfig
 from gateway.estimated_flight import EstimatedFlight
 from gateway.rt import CycleStats, Periodic, PhaseLock
-from gateway.sensor_mapping import SensorMapper
+from gateway.sensor_mapping import OffsetHistory, SensorMapper
 from hilmsg.bus import Bus
 from hilmsg.command import CommandKind, MissionCommand
 from hilmsg.errors import ConfigError
@@ -224,15 +224,28 @@ class DeckAllocator:
     ``replan_angle_rad``, and reused in between. The knee (80 % of that
     offset) is the margin that covers the reuse, and every platform pose is
     still checked in full (:func:`check_pose`) before it is sent.
+
+    The recomputed offset is a staircase. Fed straight into the saturation, each of its
+    steps (0.1–1 mm once the deck has drifted well past the knee) moved the platform's
+    share, and so the head's target, in one cycle: 10 m/s² spikes at 250 Hz that the
+    robot's acceleration window clamped, until the IK fell behind and aborted
+    (``paper-moving`` on the cell's sensors). The offset used follows the computed one
+    through a critically damped second-order filter (``limit_time_constant_s``: no step
+    in position or speed), and ``guard`` below it, so that the filter's lag does not
+    take the platform beyond the offset computed.
     """
 
     knee = 0.8
     refresh = 10
     replan_angle_rad = math.radians(2.0)
+    limit_time_constant_s = 0.1
+    guard = 0.98
 
     def __init__(self, geom: CellGeometry) -> None:
         self.geom = geom
-        self._limit: float | None = None
+        self._limit: float | None = None  # the latest computed offset
+        self._used = 0.0  # the filtered offset the saturation uses, and its rate
+        self._used_rate = 0.0
         self._u = np.zeros(3)
         self._R = np.eye(3)
         self._age = 0
@@ -259,13 +272,25 @@ class DeckAllocator:
         )
         self._age += 1
         if self._limit is None or turned or self._age >= self.refresh:
+            first = self._limit is None
             self._limit = float(max_offset(g.platform, u[None, :], R[None, :, :])[0])
             self._u, self._R, self._age = u, R.copy(), 0
             self.recomputed += 1
-        share = soft_saturate(d, self._limit, self.knee) / d
+            if first:
+                self._used, self._used_rate = self._limit, 0.0
+        self._follow_limit(self._limit)
+        share = soft_saturate(d, self.guard * self._used, self.knee) / d
         X_plat[:3, 3] = p0 + share * offset
         correction[:3, 3] = X_plat[:3, 3] - X_PD[:3, 3]
         return X_plat, correction
+
+    def _follow_limit(self, target: float) -> None:
+        """One cycle of the critically damped filter from the used offset to ``target``."""
+        w = 1.0 / self.limit_time_constant_s
+        dt = self.geom.dt_s
+        accel = w * w * (target - self._used) - 2.0 * w * self._used_rate
+        self._used_rate += accel * dt
+        self._used = max(0.0, self._used + self._used_rate * dt)
 
 
 class IdealFlight:
@@ -368,6 +393,7 @@ class CellLoop:
         self.ik: RealTimeIk = geom.new_ik()
         self.check_pool: Executor | None = None  # set by run_loop: checks in another process
         self.allocator = DeckAllocator(geom)
+        self._offsets = OffsetHistory()  # the allocation's shift of the head, per cycle
         k = self.keys
         self.robot_fb = bus.latest(k.robot_feedback, RobotFeedback)
         # The robot's recent feedback: the head's attitude at each IMU sample's stamp.
@@ -683,6 +709,7 @@ class CellLoop:
             first = Phase.SEARCH
             for q in self._sensors.values():
                 q.clear()  # only what is measured from now on
+            self._offsets.clear()
         self.t_s = 0.0
         self.mode = Mode.FLYING
         how = "ideal knowledge" if self.prepared.ideal else "the cell's sensors"
@@ -705,6 +732,7 @@ class CellLoop:
                     batch["baro"],
                     batch["attitude"],
                     batch["landing_target"],
+                    self._offsets.at,
                 ):
                     if ev.to_phase != ev.from_phase:
                         self.event(ev.to_phase, ev.reason, ev.from_phase)
@@ -725,6 +753,7 @@ class CellLoop:
         m = self.geom.mapping
         Xp, correction_P = self.allocator(m.deck_target(X_WD))
         corr_C = m.X_CP @ correction_P @ m.X_PC
+        self._offsets.record(self._stamp_ns, corr_C[:3, 3])  # what the head will measure
         X_RH = m.X_RC @ corr_C @ m.world_to_cell(X_WB) @ m.X_BH
         # One IK step per elapsed period: the commands stay a trajectory in time, so
         # the driver's speed and acceleration checks (on the stamps) see no spike.

@@ -19,13 +19,26 @@ vehicle body B ≡ H (``X_BH`` identity, checked):
 * Camera (LANDING_TARGET): angles unchanged (the head-to-deck geometry is a
   scaled copy), distance and relative position ÷ s.
 
+When the platform cannot reproduce the deck's motion (a deck drifting past its
+stroke), the loop's allocation moves the head by the remainder, ``c(t)`` in C,
+so that the head keeps its pose *relative to the deck*
+(:class:`controller.cell_mapping.CellMapping`, "Allocation"). The head then
+measures the vehicle's motion plus ``c``: :class:`OffsetHistory` keeps ``c`` per
+loop cycle, and GPS, baro and IMU take it off (``p − c``, ``v − ċ``, and
+``f − R_CHᵀ·c̈``) before mapping. The camera needs nothing: the platform moved
+by the same ``c`` as the head. Without this a deck drifting at 0.5 m/s dragged
+the navigation estimate 0.6 m/s off the vehicle (``paper-moving`` on the cell's
+sensors).
+
 Stamps are kept: every sample stays on the gateway's clock.
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -70,6 +83,63 @@ def matrix_from_quat(q: Quat) -> np.ndarray:
     )
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class HeadOffset:
+    """The allocation's shift of the head in C at one instant: position, speed, acceleration."""
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+
+
+NO_OFFSET = HeadOffset(np.zeros(3), np.zeros(3), np.zeros(3))
+
+
+class OffsetHistory:
+    """``c(t)``, the head's offset in C commanded each loop cycle (see the module doc).
+
+    :meth:`at` interpolates it at a sample's instant, with its speed and acceleration
+    from the neighbouring cycles (finite differences: the allocation makes ``c``
+    smooth, ``gateway.loop.DeckAllocator``). Held beyond the newest record.
+    Not thread-safe: the loop's cycle owns it.
+    """
+
+    def __init__(self, keep: int = 500) -> None:
+        self.keep = keep
+        self._t: list[int] = []
+        self._p: list[np.ndarray] = []
+
+    def clear(self) -> None:
+        self._t.clear()
+        self._p.clear()
+
+    def record(self, stamp_ns: int, p_C: np.ndarray) -> None:
+        if self._t and stamp_ns <= self._t[-1]:
+            return  # one record per instant, in order
+        self._t.append(stamp_ns)
+        self._p.append(np.array(p_C[:3], dtype=np.float64))
+        if len(self._t) > 2 * self.keep:
+            del self._t[: self.keep], self._p[: self.keep]
+
+    def at(self, stamp_ns: int) -> HeadOffset:
+        t, p = self._t, self._p
+        n = len(t)
+        if n == 0:
+            return NO_OFFSET
+        if n == 1 or stamp_ns >= t[-1]:
+            return HeadOffset(p[-1], np.zeros(3), np.zeros(3))
+        i = max(1, bisect.bisect_right(t, stamp_ns))  # t[i-1] <= stamp < t[i] (or before t[0])
+        h = (t[i] - t[i - 1]) * 1e-9
+        v = (p[i] - p[i - 1]) / h
+        w = min(max((stamp_ns - t[i - 1]) * 1e-9 / h, 0.0), 1.0)
+        pos = p[i - 1] + w * (p[i] - p[i - 1])
+        a = np.zeros(3)
+        if i >= 2:
+            h0 = (t[i - 1] - t[i - 2]) * 1e-9
+            a = 2.0 * (v - (p[i - 1] - p[i - 2]) / h0) / (h0 + h)
+        return HeadOffset(pos, v, a)
+
+
 class SensorMapper:
     """Maps cell-frame samples to the world frame of the scenario (see the module doc)."""
 
@@ -88,26 +158,28 @@ class SensorMapper:
         self.t_z = float(mapping.X_CW[2, 3])
         self.g = gravity_mps2
 
-    def gps(self, m: GpsFix) -> GpsFix:
+    def gps(self, m: GpsFix, offset: HeadOffset = NO_OFFSET) -> GpsFix:
+        """``offset``: the allocation's shift of the head when the fix was taken."""
         mp = self.mapping
         return dataclasses.replace(
             m,
-            p_W_m=_v3(mp.cell_to_world_position(m.p_W_m)),
-            v_W_mps=_v3(mp.cell_to_world_velocity(m.v_W_mps)),
+            p_W_m=_v3(mp.cell_to_world_position(np.asarray(m.p_W_m) - offset.p)),
+            v_W_mps=_v3(mp.cell_to_world_velocity(np.asarray(m.v_W_mps) - offset.v)),
             h_acc_m=m.h_acc_m / self.s,
             v_acc_m=m.v_acc_m / self.s,
         )
 
-    def baro(self, m: BaroSample) -> BaroSample:
-        return dataclasses.replace(m, altitude_m=(m.altitude_m - self.t_z) / self.s)
+    def baro(self, m: BaroSample, offset: HeadOffset = NO_OFFSET) -> BaroSample:
+        z = m.altitude_m - float(offset.p[2])
+        return dataclasses.replace(m, altitude_m=(z - self.t_z) / self.s)
 
     def attitude(self, m: AttitudeSample) -> AttitudeSample:
         R_CH = matrix_from_quat(m.q_WB)
         return dataclasses.replace(m, q_WB=quat_from_matrix(self.R_CW.T @ R_CH))
 
-    def imu(self, m: ImuSample, R_CH: np.ndarray) -> ImuSample:
+    def imu(self, m: ImuSample, R_CH: np.ndarray, offset: HeadOffset = NO_OFFSET) -> ImuSample:
         """``R_CH``: the head's attitude in the cell when the sample was taken."""
-        f_H = np.asarray(m.accel_B_mps2)
+        f_H = np.asarray(m.accel_B_mps2) - R_CH.T @ offset.a
         f_B = f_H / self.s + self.g * (1.0 - 1.0 / self.s) * R_CH[2, :]
         return dataclasses.replace(m, accel_B_mps2=_v3(f_B))
 

@@ -9,7 +9,13 @@ from hypothesis import strategies as st
 
 from controller.cell_mapping import CellMapping
 from controller.stewart_kinematics import rotation_from_rpy
-from gateway.sensor_mapping import SensorMapper, matrix_from_quat, quat_from_matrix
+from gateway.sensor_mapping import (
+    HeadOffset,
+    OffsetHistory,
+    SensorMapper,
+    matrix_from_quat,
+    quat_from_matrix,
+)
 from hilmsg.errors import ConfigError
 from hilmsg.sensors import (
     AttitudeSample,
@@ -87,3 +93,52 @@ def test_a_tilted_world_is_refused():
     X[:3, :3] = rotation_from_rpy(0.1, 0.0, 0.0)
     with pytest.raises(ConfigError, match="z vertical"):
         SensorMapper(CellMapping(X_CW=X, scale=0.5))
+
+
+def _quadratic(t):
+    """An allocation offset in C: c0 + v·t + ½·a·t² (a smooth drift past the platform)."""
+    c0, v, a = (
+        np.array([0.1, -0.2, 0.03]),
+        np.array([0.06, -0.08, 0.01]),
+        np.array([0.2, 0.1, -0.3]),
+    )
+    return c0 + v * t + 0.5 * a * t * t, v + a * t, a
+
+
+def test_offset_history_interpolates_the_offset_with_its_speed_and_acceleration():
+    h = OffsetHistory()
+    assert np.all(h.at(123).p == 0.0)  # nothing recorded: no offset
+    period = 4_000_000
+    for k in range(100):
+        h.record(10**9 + k * period + (1_000_000 if k == 60 else 0), _quadratic(k * 0.004)[0])
+    stamp = 10**9 + 50 * period + period // 2  # between two cycles
+    off = h.at(stamp)
+    p, v, a = _quadratic(50.5 * 0.004)
+    assert np.allclose(off.p, p, atol=1e-5)
+    assert np.allclose(off.v, v, atol=1e-3)
+    assert np.allclose(off.a, a, atol=1e-6)
+    newest = h.at(10**10)  # beyond the newest record: held, at rest
+    assert np.allclose(newest.p, _quadratic(99 * 0.004)[0]) and np.all(newest.v == 0.0)
+
+
+@given(p_W=st.tuples(*[st.floats(-30, 30)] * 3), v_W=st.tuples(small, small, small))
+def test_the_allocation_offset_of_the_head_is_taken_off_gps_baro_and_imu(p_W, v_W):
+    m = mapping()
+    c, c_dot, c_ddot = _quadratic(3.0)
+    X = np.eye(4)
+    X[:3, 3] = p_W
+    p_C = m.world_to_cell(X)[:3, 3] + c  # the head: the vehicle's mapped pose, shifted by c
+    v_C = m.scale * (m.X_CW[:3, :3] @ np.array(v_W)) + c_dot
+    off = HeadOffset(c, c_dot, c_ddot)
+    mapper = SensorMapper(m)
+    gps = mapper.gps(GpsFix(1, 1, 0, GpsFixType.FIX_3D, tuple(p_C), tuple(v_C), 0.3, 0.6, 12), off)
+    assert np.allclose(gps.p_W_m, p_W, atol=1e-9) and np.allclose(gps.v_W_mps, v_W, atol=1e-9)
+    baro = mapper.baro(BaroSample(1, 1, 0, 101000.0, float(p_C[2]), 15.0), off)
+    assert baro.altitude_m == pytest.approx(p_W[2], abs=1e-9)
+    R_WB = rotation_from_rpy(0.1, -0.2, 0.5)
+    R_CH = m.X_CW[:3, :3] @ R_WB
+    a_W = np.array([0.4, -0.3, 0.2])
+    a_C = m.scale * (m.X_CW[:3, :3] @ a_W) + c_ddot
+    f_H = R_CH.T @ (a_C + np.array([0, 0, G]))
+    out = mapper.imu(ImuSample(1, 1, 0, tuple(f_H), (0.0, 0.0, 0.0)), R_CH, off)
+    assert np.allclose(out.accel_B_mps2, R_WB.T @ (a_W + np.array([0, 0, G])), atol=1e-9)
