@@ -165,6 +165,13 @@ class LoopSection(_Model):
     # for the flight computer. Without it the camera's deck fixes, late by the robot's lag
     # on top of their own latency, destabilise the hover over the deck.
     head_lag_s: float = Field(0.015, ge=0.0, le=0.2)
+    # A target that moves beyond the robot's speed and acceleration is followed within
+    # them (the IK closes the gap, CLAMPED). A head further than this (cell metres,
+    # degrees) from the vehicle's pose for longer than tracking_error_s no longer
+    # reproduces the vehicle: its sensors measure another flight. The loop holds and aborts.
+    tracking_error_m: float = Field(0.05, gt=0.0, le=1.0)
+    tracking_error_deg: float = Field(5.0, gt=0.0, le=45.0)
+    tracking_error_s: float = Field(0.25, ge=0.0, le=5.0)
     # Place the cycle so that each target reaches the EGM driver this long before the
     # robot's next datagram (from the ages the driver reports; its compute jitter fits in
     # the margin). Without it the wait is wherever the two 250 Hz clocks happen to be,

@@ -57,7 +57,7 @@ from controller.cell_mapping import (
 from controller.closed_loop import simulate
 from controller.params import PAPER_VEHICLE
 from controller.planner import Quintic1D, RelativeApproach
-from controller.robot.ik import IkState, RealTimeIk
+from controller.robot.ik import IkResult, IkState, RealTimeIk
 from controller.scenario import FlightScenario
 from controller.scenario_spec import ScenarioSpec, flight_scenario
 from controller.stewart_kinematics import check_pose, leg_lengths, rotation_from_rpy
@@ -394,6 +394,7 @@ class CellLoop:
         self.check_pool: Executor | None = None  # set by run_loop: checks in another process
         self.allocator = DeckAllocator(geom)
         self._offsets = OffsetHistory()  # the allocation's shift of the head, per cycle
+        self._behind_since_ns: int | None = None  # the head beyond the tracking limits since
         k = self.keys
         self.robot_fb = bus.latest(k.robot_feedback, RobotFeedback)
         # The robot's recent feedback: the head's attitude at each IMU sample's stamp.
@@ -633,6 +634,27 @@ class CellLoop:
         X_RH = self.ik.robot.fk_head(q)
         return np.asarray(self.geom.robot_config.X_CR @ X_RH)[:3, :3]
 
+    def _behind(self, res: IkResult) -> str:
+        """Why the run no longer reproduces the vehicle ('' while it does): the commanded
+        head has been further than the loop's tracking limits from the vehicle's pose for
+        longer than ``tracking_error_s``."""
+        lp = self.cfg.loop
+        ep, er_deg = res.position_error_m, math.degrees(res.rotation_error_rad)
+        if ep <= lp.tracking_error_m and er_deg <= lp.tracking_error_deg:
+            self._behind_since_ns = None
+            return ""
+        if self._behind_since_ns is None:
+            self._behind_since_ns = self._stamp_ns
+        held_s = (self._stamp_ns - self._behind_since_ns) * 1e-9
+        if held_s < lp.tracking_error_s:
+            return ""
+        return (
+            f"the robot fell behind the vehicle: {ep * 1e3:.0f} mm, {er_deg:.1f}° for "
+            f"{held_s:.2f} s (limits {lp.tracking_error_m * 1e3:.0f} mm, "
+            f"{lp.tracking_error_deg:.0f}°, {lp.tracking_error_s:.2f} s): the head no longer "
+            f"reproduces the flight"
+        )
+
     def _measured_q(self, fb: RobotFeedback) -> np.ndarray:
         arm = np.array(fb.q_rad)
         if self.geom.robot_config.track is not None:
@@ -710,6 +732,7 @@ class CellLoop:
             for q in self._sensors.values():
                 q.clear()  # only what is measured from now on
             self._offsets.clear()
+        self._behind_since_ns = None
         self.t_s = 0.0
         self.mode = Mode.FLYING
         how = "ideal knowledge" if self.prepared.ideal else "the cell's sensors"
@@ -765,6 +788,11 @@ class CellLoop:
         if not res.send:
             self._hold_all(park=False)
             self.abort("robot target unreachable: " + "; ".join(res.reasons))
+            return
+        behind = self._behind(res)
+        if behind:
+            self._hold_all(park=False)
+            self.abort(behind)
             return
         if not pc.ok:
             self._hold_all(park=False)

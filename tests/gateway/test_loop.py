@@ -123,3 +123,42 @@ def test_a_republished_command_is_applied_once_but_abort_always():
     )
     cell.step(1)
     assert cell.loop.prepared is first and cell.loop.command_seq == 7
+
+
+def _fly_paper_with_the_target_jumping(jump_m: float) -> PerfectCell:
+    """Fly paper; 2 s into the flight every head target jumps ``jump_m`` up in R."""
+    cell = PerfectCell()
+    assert cell.select("paper") == ""
+    cell.step(0)
+    cell.command(CommandKind.ARM, "paper")
+    real_step = cell.loop.ik.step
+
+    def jumped(state, X_RH):
+        if cell.loop.mode == Mode.FLYING and cell.loop.t_s > 2.0:
+            X_RH = X_RH.copy()
+            X_RH[2, 3] += jump_m
+        return real_step(state, X_RH)
+
+    cell.loop.ik.step = jumped  # the loop's IK, fed a target that runs away
+    slot = 1
+    while cell.loop.mode not in (Mode.DONE, Mode.ABORTED) and slot < 20_000:
+        cell.step(slot)
+        slot += 1
+    return cell
+
+
+def test_a_robot_left_behind_the_vehicle_aborts_the_run_with_the_figures():
+    cell = _fly_paper_with_the_target_jumping(0.25)
+    assert cell.loop.mode == Mode.ABORTED
+    aborts = [e for e in cell.events if e.to_phase == Phase.ABORT]
+    assert aborts and "fell behind the vehicle" in aborts[0].reason, aborts
+    assert "limits 50 mm" in aborts[0].reason
+    # it followed within its limits meanwhile, then held: nothing was sent beyond a limit
+    assert cell.targets[-1].hold
+    assert any(t.verdict == Verdict.CLAMPED for t in cell.targets)
+
+
+def test_a_robot_that_catches_up_within_the_tracking_limits_flies_on():
+    cell = _fly_paper_with_the_target_jumping(0.01)
+    assert cell.loop.mode == Mode.DONE
+    assert (Phase.APPROACH, Phase.TOUCHDOWN) in [(e.from_phase, e.to_phase) for e in cell.events]
