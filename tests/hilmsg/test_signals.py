@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 
 from hilmsg import signals
+from tests.procs import reap
 
 ROOT = Path(__file__).resolve().parents[2]
 HANDLED_MAX_S = 3.0  # a signal slice is 0.1 s; the rest is the command's own ordered stop
@@ -161,9 +162,5 @@ def test_a_supervised_command_stops_when_sigterm_lands_on_one_of_its_other_threa
             pytest.fail(f"{command}: still running {HANDLED_MAX_S} s after SIGTERM:\n{out}")
         assert code == 0
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
-        if proc.stdout is not None:
-            proc.stdout.close()
+        reap(proc, timeout_s=10)
         sink.close()

@@ -20,6 +20,7 @@ from hilmsg.keys import Keys
 from hilmsg.robot import RobotFeedback, RobotJointTarget, Verdict
 from sim_backends.abb_robot.emulator import EmulatedRobot, RobotEmulatorConfig
 from tests.drivers.abb_egm.rig import Q0, STREAMING, TRACK0, wait_for
+from tests.procs import reap
 
 pytestmark = pytest.mark.integration
 KEYS = Keys("egmtest")
@@ -121,9 +122,5 @@ def test_the_cli_streams_over_zenoh_and_stops_on_sigterm():
     finally:
         if robot is not None:
             robot.close()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=5.0)
-        if proc.stdout is not None:
-            proc.stdout.close()
+        reap(proc)
         bus.close()

@@ -38,6 +38,7 @@ from hilmsg.sensors import (
 )
 from sim_backends.flight_controller.emulator import FcEmulatorConfig, FlightControllerEmulator
 from sim_backends.flight_controller.truth import scripted
+from tests.procs import reap
 
 pytestmark = pytest.mark.integration
 
@@ -237,11 +238,7 @@ def test_the_cli_publishes_on_zenoh_and_stops_on_sigterm():
     finally:
         if emu is not None:
             emu.close()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=5.0)
-        if proc.stderr is not None:
-            proc.stderr.close()
+        reap(proc)
         sub.close()
 
 

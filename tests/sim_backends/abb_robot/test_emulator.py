@@ -21,6 +21,7 @@ from hilmsg.robot import MciState
 from sim_backends.abb_robot.emulator import EmulatedRobot, RobotEmulatorConfig, SessionState
 from sim_backends.abb_robot.faults import FaultConfig
 from tests.drivers.abb_egm.rig import STREAMING, wait_for
+from tests.procs import reap
 
 pytestmark = pytest.mark.integration
 
@@ -201,9 +202,5 @@ def test_the_cli_runs_and_stops_on_sigint():
         rest = proc.stdout.read()
         assert "RAPID started" in rest
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=5.0)
-        if proc.stdout is not None:
-            proc.stdout.close()
+        reap(proc)
         sensor.close()
