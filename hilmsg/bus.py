@@ -114,13 +114,25 @@ class Latest(Generic[M]):
         return float("inf") if v is None else (now_ns - v[1]) * 1e-9
 
 
+class Subscription(Protocol):
+    """A subscription that can be withdrawn: :meth:`close` undeclares it (idempotent, never
+    raises), after which the callback is not called again and, on Zenoh, publishers stop
+    sending its samples to this process at all."""
+
+    def close(self) -> None: ...
+
+
 class Bus(Protocol):
     """What processes need of the bus. ``ZenohBus`` and ``InMemoryBus`` implement it."""
 
     def publisher(self, key: str, cls: type[M]) -> Publisher[M]: ...
     def latest(self, key: str, cls: type[M]) -> Latest[M]: ...
-    def subscribe(self, key: str, cls: type[M], callback: Callable[[M, int], None]) -> None: ...
-    def subscribe_raw(self, key: str, callback: Callable[[str, bytes, int], None]) -> None: ...
+    def subscribe(
+        self, key: str, cls: type[M], callback: Callable[[M, int], None]
+    ) -> Subscription: ...
+    def subscribe_raw(
+        self, key: str, callback: Callable[[str, bytes, int], None]
+    ) -> Subscription: ...
     def declare_alive(self, key: str) -> None: ...
     def watch_alive(self, key: str, callback: Callable[[str, bool], None]) -> None: ...
     def close(self) -> None: ...
@@ -146,6 +158,14 @@ class _ZenohPublisher(Generic[M]):
 
     def put(self, msg: M) -> None:
         self._pub.put(msg.encode())
+
+
+class _ZenohSubscription:
+    def __init__(self, bus: ZenohBus, sub: Any, thread: threading.Thread) -> None:
+        self._bus, self._sub, self._thread = bus, sub, thread
+
+    def close(self) -> None:
+        self._bus._withdraw(self._sub, self._thread)
 
 
 class ZenohBus:
@@ -186,7 +206,7 @@ class ZenohBus:
     # message they carry, for everyone: runtime.md), and a slow consumer loses the oldest
     # samples instead of blocking the sender. The thread stamps ``rx_ns`` as it takes each
     # sample and exits when the subscription is undeclared (the channel closes).
-    def _drain(self, sub: Any, handle: Callable[[Any, int], None], name: str) -> None:
+    def _drain(self, sub: Any, handle: Callable[[Any, int], None], name: str) -> threading.Thread:
         receiver = sub.handler  # its own object: undeclaring ``sub`` does not borrow it
 
         def run() -> None:
@@ -204,11 +224,26 @@ class ZenohBus:
         thread.start()
         with self._lock:
             self._threads.append(thread)
+        return thread
 
-    def _declare(self, key: str, capacity: int, handle: Callable[[Any, int], None]) -> None:
+    def _declare(
+        self, key: str, capacity: int, handle: Callable[[Any, int], None]
+    ) -> _ZenohSubscription:
         ring: Any = self._zenoh.handlers.RingChannel(capacity)
         sub = self._keep(self._session.declare_subscriber(key, ring))
-        self._drain(sub, handle, key)
+        return _ZenohSubscription(self, sub, self._drain(sub, handle, key))
+
+    def _withdraw(self, sub: Any, thread: threading.Thread) -> None:
+        with self._lock:
+            if sub not in self._owned:
+                return  # already withdrawn, or the bus is closing
+            self._owned.remove(sub)
+        with contextlib.suppress(Exception):
+            sub.undeclare()
+        if thread is not threading.current_thread():
+            thread.join(timeout=2.0)
+        with self._lock, contextlib.suppress(ValueError):
+            self._threads.remove(thread)
 
     def subscribe(
         self,
@@ -216,17 +251,19 @@ class ZenohBus:
         cls: type[M],
         callback: Callable[[M, int], None],
         capacity: int = 4096,
-    ) -> None:
+    ) -> Subscription:
         decode = _decoding_callback(cls, callback, self._count_error)
-        self._declare(key, capacity, lambda sample, rx: decode(sample.payload.to_bytes(), rx))
+        return self._declare(
+            key, capacity, lambda sample, rx: decode(sample.payload.to_bytes(), rx)
+        )
 
     def subscribe_raw(
         self, key: str, callback: Callable[[str, bytes, int], None], capacity: int = 65536
-    ) -> None:
+    ) -> Subscription:
         def handle(sample: Any, rx_ns: int) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes(), rx_ns)
 
-        self._declare(key, capacity, handle)
+        return self._declare(key, capacity, handle)
 
     def latest(self, key: str, cls: type[M]) -> Latest[M]:
         holder: Latest[M] = Latest()
@@ -304,6 +341,15 @@ def _key_matches(pattern: str, key: str) -> bool:
     return len(p_parts) == len(k_parts)
 
 
+class _MemSubscription:
+    def __init__(self, subs: list[Any], entry: Any) -> None:
+        self._subs, self._entry = subs, entry
+
+    def close(self) -> None:
+        with contextlib.suppress(ValueError):
+            self._subs.remove(self._entry)
+
+
 class InMemoryBus:
     """Synchronous in-process bus with the :class:`Bus` interface (unit tests, offline runs).
 
@@ -325,15 +371,20 @@ class InMemoryBus:
     def publisher(self, key: str, cls: type[M]) -> Publisher[M]:
         return _MemPublisher(self, key)
 
-    def subscribe(self, key: str, cls: type[M], callback: Callable[[M, int], None]) -> None:
+    def _add(self, key: str, handle: Callable[[str, bytes, int], None]) -> _MemSubscription:
+        entry = (key, handle)
+        self._hub["subs"].append(entry)
+        return _MemSubscription(self._hub["subs"], entry)
+
+    def subscribe(self, key: str, cls: type[M], callback: Callable[[M, int], None]) -> Subscription:
         def err(_r: str) -> None:
             self.decode_errors += 1
 
         handle = _decoding_callback(cls, callback, err)
-        self._hub["subs"].append((key, lambda _k, p, t: handle(p, t)))
+        return self._add(key, lambda _k, p, t: handle(p, t))
 
-    def subscribe_raw(self, key: str, callback: Callable[[str, bytes, int], None]) -> None:
-        self._hub["subs"].append((key, callback))
+    def subscribe_raw(self, key: str, callback: Callable[[str, bytes, int], None]) -> Subscription:
+        return self._add(key, callback)
 
     def latest(self, key: str, cls: type[M]) -> Latest[M]:
         holder: Latest[M] = Latest()

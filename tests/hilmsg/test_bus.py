@@ -1,0 +1,71 @@
+"""A subscription can be withdrawn: after ``close()`` its callback is not called again."""
+
+import threading
+import time
+
+import pytest
+
+from gateway.cell_files import free_port
+from hilmsg.bus import BusConfig, InMemoryBus, ZenohBus
+from hilmsg.mission import MissionEvent, Phase
+
+
+def _event(seq: int) -> MissionEvent:
+    return MissionEvent(seq, seq, 0.0, Phase.IDLE, Phase.PREPARE, "test")
+
+
+def test_a_closed_in_memory_subscription_receives_nothing_more():
+    bus = InMemoryBus()
+    got: list[int] = []
+    raw: list[str] = []
+    sub = bus.subscribe("hil/t/mission/events", MissionEvent, lambda m, _t: got.append(m.seq))
+    sub_raw = bus.subscribe_raw("hil/t/**", lambda k, _p, _t: raw.append(k))
+    pub = bus.publisher("hil/t/mission/events", MissionEvent)
+    pub.put(_event(1))
+    sub.close()
+    sub_raw.close()
+    sub.close()  # idempotent
+    pub.put(_event(2))
+    assert got == [1]
+    assert raw == ["hil/t/mission/events"]
+
+
+@pytest.mark.integration
+def test_a_closed_zenoh_subscription_receives_nothing_more_and_its_thread_ends():
+    port = free_port()
+    a = ZenohBus(BusConfig(listen=(f"tcp/127.0.0.1:{port}",)))
+    b = ZenohBus(BusConfig(connect=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        got: list[int] = []
+        first = threading.Event()
+
+        def on(k: str, p: bytes, _t: int) -> None:
+            got.append(MissionEvent.decode(p).seq)
+            first.set()
+
+        sub = b.subscribe_raw("hil/t/**", on)
+        # A second subscription that stays open: once it has a sample, a still-open first
+        # one would have had it too (no sleep as synchronisation).
+        last = threading.Event()
+        b.subscribe_raw(
+            "hil/t/mission/*",
+            lambda _k, p, _t: MissionEvent.decode(p).seq == 19 and last.set(),
+        )
+        pub = a.publisher("hil/t/mission/events", MissionEvent)
+        deadline = time.monotonic() + 10.0
+        while not first.is_set():  # until the subscription has propagated
+            assert time.monotonic() < deadline, "no sample before the close"
+            pub.put(_event(1))
+            first.wait(0.05)
+        threads = set(threading.enumerate())
+        sub.close()
+        n = len(got)
+        for seq in range(2, 20):
+            pub.put(_event(seq))
+        assert last.wait(10.0)
+        assert len(got) == n
+        assert not any(t.name == "bus hil/t/**" and t.is_alive() for t in threads)
+        sub.close()  # idempotent
+    finally:
+        b.close()
+        a.close()
