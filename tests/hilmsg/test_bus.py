@@ -47,13 +47,17 @@ def test_a_closed_zenoh_subscription_receives_nothing_more_and_its_thread_ends()
         # A second subscription that stays open: once it has a sample, a still-open first
         # one would have had it too (no sleep as synchronisation).
         last = threading.Event()
-        b.subscribe_raw(
-            "hil/t/mission/*",
-            lambda _k, p, _t: MissionEvent.decode(p).seq == 19 and last.set(),
-        )
+        second = threading.Event()
+
+        def on_second(_k: str, p: bytes, _t: int) -> None:
+            second.set()
+            if MissionEvent.decode(p).seq == 19:
+                last.set()
+
+        b.subscribe_raw("hil/t/mission/*", on_second)
         pub = a.publisher("hil/t/mission/events", MissionEvent)
         deadline = time.monotonic() + 10.0
-        while not first.is_set():  # until the subscription has propagated
+        while not (first.is_set() and second.is_set()):  # both have propagated
             assert time.monotonic() < deadline, "no sample before the close"
             pub.put(_event(1))
             first.wait(0.05)
