@@ -23,7 +23,7 @@ same inputs in the same order give the same outputs.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -141,6 +141,11 @@ class FlightComputer:
         self._abort: str | None = None
         self.fixes_total = 0
         self.fixes_accepted = 0
+        # Profiling (the loop's per-stage timing): with a clock injected, each step leaves
+        # the time spent in estimation (filters) in ``estimation_ns``; the rest is the
+        # mission, guidance and control. No clock: nothing is measured.
+        self.clock_ns: Callable[[], int] | None = None
+        self.estimation_ns = 0
 
     # -- commands ----------------------------------------------------------------------------
 
@@ -165,6 +170,7 @@ class FlightComputer:
         attitude: Sequence[AttitudeSample] = (),
         contact: bool = False,
         airframe: tuple[Vec3, Vec3] | None = None,
+        dt_s: float | None = None,
     ) -> FlightComputerOutput:
         """One control cycle at ``t_s`` (gateway clock, s; the samples' ``stamp_ns`` · 1e-9).
 
@@ -178,8 +184,14 @@ class FlightComputer:
         inner attitude loop is closed on it: closed through the robot's lag it
         loses ~30° of phase at its bandwidth and oscillates. Position and velocity
         (the navigation, relative to the deck) stay on the sensors' estimates.
+
+        ``dt_s`` is the time since the previous step, for the control law (default: one
+        control period). A loop that skipped periods steps once over all of them.
         """
         c = self.config
+        dt_law = c.control_period_s if dt_s is None else dt_s
+        clock = self.clock_ns
+        t_start = clock() if clock is not None else 0
         eskf = self.eskf
         if deck_report is not None:
             self._report = deck_report
@@ -187,6 +199,8 @@ class FlightComputer:
         if not eskf.initialized:
             self._try_initialize(t_s, imu, gps, baro, attitude)
             if not eskf.initialized:
+                if clock is not None:
+                    self.estimation_ns = clock() - t_start
                 return self._idle(t_s)
         else:
             for s in imu:
@@ -209,6 +223,8 @@ class FlightComputer:
         self.fixes_accepted += accepted
         nav = eskf.estimate()
         deck = self.deck.estimate(nav.p_W, nav.v_W, nav.a_W)
+        if clock is not None:
+            self.estimation_ns = clock() - t_start
         # 3. Mission and guidance.
         mission = self.mission
         assert mission is not None
@@ -242,7 +258,7 @@ class FlightComputer:
             nav.p_W, nav.v_W, euler, euler_rates(phi, theta, wp, wq, wr), -w1 + w2 - w3 + w4
         )
         ctrl_ref = self._limit(ref, nav.p_W)
-        self._cstate, out = self.law.step(meas, ctrl_ref, self._cstate, c.control_period_s)
+        self._cstate, out = self.law.step(meas, ctrl_ref, self._cstate, dt_law)
         self._last_cmd = out.rotor_cmd
         return FlightComputerOutput(
             t_s,

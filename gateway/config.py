@@ -148,13 +148,38 @@ class ApiSection(_Model):
 
 
 class LoopSection(_Model):
+    @model_validator(mode="before")
+    @classmethod
+    def _cycles_to_ms(cls, data: Any) -> Any:
+        """``overrun_abort`` (periods, older cell files) becomes ``overrun_abort_ms``."""
+        if isinstance(data, dict) and "overrun_abort" in data:
+            data = dict(data)
+            if "overrun_abort_ms" in data:
+                raise ValueError("give loop.overrun_abort_ms only (overrun_abort is its old form)")
+            n = data.pop("overrun_abort")
+            rate = float(data.get("rate_hz", 250.0))
+            if not isinstance(n, int) or n < 1:
+                raise ValueError(f"loop.overrun_abort = {n!r}: a number of periods >= 1")
+            data["overrun_abort_ms"] = n * 1e3 / rate
+        return data
+
     rate_hz: float = Field(250.0, ge=50.0, le=1000.0)
     physics_substeps: int = Field(4, ge=1, le=20)
-    spin_us: float = Field(300.0, ge=0.0, le=2000.0)  # sleep to deadline − spin, then spin
+    # Sleep to the deadline − spin, then busy-wait. 0: sleep only. Measured on this kind of
+    # 2-core VM (python -m bench._floor 15 250 --realtime): sleeping alone starts the cycle
+    # 96 µs late at p99, well inside the phase lock's 1.5 ms margin and the 500 µs target,
+    # while a 300 µs spin costs 7.5 % of a core and, with the cell's other real-time
+    # threads, trips the kernel's real-time throttling (101 ms stalls seen).
+    spin_us: float = Field(0.0, ge=0.0, le=2000.0)
     realtime: bool = False  # SCHED_FIFO if permitted (falls back with a message)
-    # Consecutive missed periods that abort the mission (50 = 0.2 s without targets: the
-    # drivers have held since their own 20 ms staleness limit).
-    overrun_abort: int = Field(50, ge=1)
+    # The loop aborts the flight once it has produced no cycle on time for this long: a
+    # frozen loop must stop the cell. 200 ms is 50 periods at 250 Hz: the drivers have
+    # held since their own staleness limits (EGM 40 ms), and it is 2x the longest stall
+    # this VM shows with nothing running (~100 ms under real-time throttling), 20x its
+    # common 10 ms stalls. A late cycle costs no more than a normal one (it integrates only
+    # the vehicle model over the skipped periods), so a slow stretch ends, it does not
+    # grow into this.
+    overrun_abort_ms: float = Field(200.0, ge=20.0, le=2000.0)
     ideal_sensors: bool = False  # fly on the vehicle model's truth (no estimator)
     # A flight on the cell's sensors flies where its estimate says: the reachability check
     # before arming covers the nominal path shifted by ± this (world metres) along each

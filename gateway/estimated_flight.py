@@ -57,6 +57,7 @@ class EstimatedFlight:
         substeps: int,
         seed: int = 0,
         head_lag_s: float = 0.0,
+        clock_ns: Callable[[], int] | None = None,
     ) -> None:
         real = realize(spec, seed)
         self.spec = spec
@@ -89,6 +90,12 @@ class EstimatedFlight:
         # The head reproduces the vehicle this much later (the robot's lag): its samples
         # describe the vehicle as it was then, and are stamped so.
         self.head_lag_ns = round(head_lag_s * 1e9)
+        # Per-stage timing of the last step (ns): estimation (the samples mapped to the
+        # world, the filters), flight (mission, guidance, control, the vehicle model).
+        self.clock_ns = clock_ns
+        self.fc.clock_ns = clock_ns
+        self.estimation_ns = 0
+        self.flight_ns = 0
 
     def _report(self, t: float, now_ns: int) -> DeckReport | None:
         rep = self.spec.report
@@ -113,14 +120,25 @@ class EstimatedFlight:
         attitude: Sequence[AttitudeSample],
         landing: Sequence[LandingTargetFix],
         head_offset: Callable[[int], HeadOffset] | None = None,
+        steps: int = 1,
     ) -> list[MissionEvent]:
-        """One period from scenario time ``t`` (s); ``now_ns`` the gateway clock. Returns the
-        flight computer's events. Samples are in the cell frame, as the drivers publish them;
+        """``steps`` periods from scenario time ``t`` (s); ``now_ns`` the gateway clock.
+        Returns the flight computer's events.
+
+        The flight computer steps once, whatever ``steps``: after skipped periods (a late
+        cycle) only the vehicle model integrates the whole interval, with the command held
+        (what a real vehicle does while its flight computer is late); the costly parts run
+        once, so that a late cycle costs no more than a normal one.
+
+        Samples are in the cell frame, as the drivers publish them;
         ``head_attitude(stamp_ns)`` is the head's R_CH at an IMU sample's stamp;
         ``head_offset(stamp_ns)`` the deck allocation's shift of the head in the cell at the
         instant the head was commanded to (``gateway.sensor_mapping``; None: no shift)."""
+        clock = self.clock_ns
+        t0 = clock() if clock is not None else 0
         m = self.mapper
         lag = self.head_lag_ns
+        dt = self.dt * steps
 
         def off(stamp_ns: int) -> HeadOffset:
             return NO_OFFSET if head_offset is None else head_offset(stamp_ns - lag)
@@ -130,16 +148,23 @@ class EstimatedFlight:
             (float(x[Idx.PHI]), float(x[Idx.THETA]), float(x[Idx.PSI])),
             (float(x[Idx.P]), float(x[Idx.Q]), float(x[Idx.R])),
         )
+        imu_W = [_earlier(m.imu(s, head_attitude(s.stamp_ns), off(s.stamp_ns)), lag) for s in imu]
+        gps_W = [_earlier(m.gps(s, off(s.stamp_ns)), lag) for s in gps]
+        baro_W = [_earlier(m.baro(s, off(s.stamp_ns)), lag) for s in baro]
+        landing_W = [_earlier(m.landing(s), lag) for s in landing]
+        attitude_W = [_earlier(m.attitude(s), lag) for s in attitude]
+        t1 = clock() if clock is not None else 0
         out = self.fc.step(
             now_ns * 1e-9,
-            [_earlier(m.imu(s, head_attitude(s.stamp_ns), off(s.stamp_ns)), lag) for s in imu],
-            [_earlier(m.gps(s, off(s.stamp_ns)), lag) for s in gps],
-            [_earlier(m.baro(s, off(s.stamp_ns)), lag) for s in baro],
-            [_earlier(m.landing(s), lag) for s in landing],
+            imu_W,
+            gps_W,
+            baro_W,
+            landing_W,
             self._report(t, now_ns),
-            [_earlier(m.attitude(s), lag) for s in attitude],
+            attitude_W,
             self.contact,
             airframe,
+            dt_s=dt,
         )
         self.phase = out.phase
         self.u = out.u
@@ -153,8 +178,8 @@ class EstimatedFlight:
         wind = self.real.flight.wind
         if not wind.calm:
             self.wind[:] = wind.at(t)
-        self.model.advance_in_place(self.x, self.w_cmd, self.wind, self.h, self.substeps)
-        t_next = t + self.dt
+        self.model.advance_in_place(self.x, self.w_cmd, self.wind, self.h, self.substeps * steps)
+        t_next = t + dt
         if not self.contact and self._touching(t_next):
             self.contact = True
             self.touchdown_t = t_next
@@ -170,6 +195,10 @@ class EstimatedFlight:
             self.done = f"the scenario's {self.spec.duration_s:.0f} s are over"
         if not math.isfinite(float(self.x[0])):
             self.done = "the vehicle model diverged"
+        if clock is not None:
+            est = (t1 - t0) + self.fc.estimation_ns
+            self.estimation_ns = est
+            self.flight_ns = clock() - t0 - est
         return list(out.events)
 
     def _touching(self, t: float) -> bool:

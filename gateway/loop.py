@@ -67,11 +67,11 @@ from gateway.config import CellConfig
 from gateway.estimated_flight import EstimatedFlight
 from gateway.rt import CycleStats, Periodic, PhaseLock
 from gateway.sensor_mapping import OffsetHistory, SensorMapper
-from hilmsg.bus import Bus
+from hilmsg.bus import Bus, Latest
 from hilmsg.command import CommandKind, MissionCommand
 from hilmsg.errors import ConfigError
 from hilmsg.keys import Keys
-from hilmsg.loop import LoopState, LoopStatus
+from hilmsg.loop import LOOP_STAGES, NO_STAGES, LoopState, LoopStatus, Stages
 from hilmsg.mission import MissionEvent, Phase
 from hilmsg.robot import RobotFeedback, RobotJointTarget, Verdict
 from hilmsg.sensors import AttitudeSample, BaroSample, GpsFix, ImuSample, LandingTargetFix
@@ -326,8 +326,10 @@ class IdealFlight:
         self.p_ref: Vec3 = sp
         self.u = (0.0, 0.0, 0.0, 0.0)
 
-    def step(self, t: float) -> list[tuple[Phase, Phase, str]]:
-        """Advance the vehicle by one period from scenario time ``t``; returns transitions."""
+    def step(self, t: float, steps: int = 1) -> list[tuple[Phase, Phase, str]]:
+        """Advance the vehicle by ``steps`` periods from scenario time ``t``; returns
+        transitions. The law runs once (over the whole interval), the vehicle model
+        integrates every period of it with that command held."""
         sc = self.scenario
         deck = sc.deck
         ref_p, ref_v, ref_a = self.approach.eval(t, deck.mean(t), deck.oscillation(t))
@@ -341,14 +343,14 @@ class IdealFlight:
             -xs[12] + xs[13] - xs[14] + xs[15],
         )
         self.cstate, out = self.law.step(
-            meas, Reference(ref_p, ref_v, ref_a, sc.start_yaw_rad), self.cstate, self.dt
+            meas, Reference(ref_p, ref_v, ref_a, sc.start_yaw_rad), self.cstate, self.dt * steps
         )
         self.p_ref = ref_p
         self.u = out.u
         if not sc.wind.calm:
             self.wind[:] = sc.wind.at(t)
         self.w_cmd[:] = out.rotor_cmd
-        self.model.advance_in_place(self.x, self.w_cmd, self.wind, self.h, self.substeps)
+        self.model.advance_in_place(self.x, self.w_cmd, self.wind, self.h, self.substeps * steps)
         events: list[tuple[Phase, Phase, str]] = []
         d = deck.state(t)
         gap = math.dist(xs[0:3], (d.p[0], d.p[1], d.p[2] + sc.contact_offset_m))
@@ -370,7 +372,9 @@ class CellLoop:
     """
 
     status_period_s = 0.2
-    max_catch_up = 5  # periods a late cycle makes up for; beyond, the trajectory slips
+    # Periods a late cycle makes up for (100 ms at 250 Hz: the vehicle model's integration
+    # of them costs ~0.1 ms); beyond, the trajectory slips (scenario time falls behind).
+    max_catch_up = 25
     start_tolerance_rad = math.radians(0.2)  # (and 3.5 mm of track) to start the clock
     start_timeout_s = 5.0
 
@@ -381,6 +385,7 @@ class CellLoop:
         bus: Bus,
         scenarios: Callable[[str], ScenarioSpec] | None = None,
         clock_ns: Callable[[], int] = time.monotonic_ns,
+        timer_ns: Callable[[], int] = time.perf_counter_ns,
     ) -> None:
         self.cfg = cfg
         self.geom = geom
@@ -396,19 +401,24 @@ class CellLoop:
         self._offsets = OffsetHistory()  # the allocation's shift of the head, per cycle
         self._behind_since_ns: int | None = None  # the head beyond the tracking limits since
         k = self.keys
-        self.robot_fb = bus.latest(k.robot_feedback, RobotFeedback)
-        # The robot's recent feedback: the head's attitude at each IMU sample's stamp.
+        # The newest robot feedback, and the recent ones: the head's attitude at each IMU
+        # sample's stamp. One subscription feeds both (each costs a thread's wake-up and a
+        # decode per datagram, 250 a second).
+        self.robot_fb: Latest[RobotFeedback] = Latest()
         self._fb_hist: deque[RobotFeedback] = deque(maxlen=128)
-        bus.subscribe(k.robot_feedback, RobotFeedback, _appender(self._fb_hist))
+        bus.subscribe(k.robot_feedback, RobotFeedback, self._on_robot_feedback)
         self.stewart_fb = bus.latest(k.stewart_feedback, StewartFeedback)
         self._commands: deque[MissionCommand] = deque(maxlen=64)
         bus.subscribe(k.mission_command, MissionCommand, lambda m, _t: self._commands.append(m))
         # Sensor samples since the last cycle (the drivers publish them in the cell frame).
+        # A cell that flies on ideal knowledge does not use them (the recorder still records
+        # them): it does not subscribe, so they never cross into this process.
         self._sensors: dict[str, deque[Any]] = {}
         for name, cls in _SENSOR_TYPES.items():
             q: deque[Any] = deque(maxlen=512)
             self._sensors[name] = q
-            bus.subscribe(k.sensor(name), cls, _appender(q))
+            if not cfg.loop.ideal_sensors:
+                bus.subscribe(k.sensor(name), cls, _appender(q))
         self._p_est: Vec3 = (0.0, 0.0, 0.0)
         self._p_deck_est: Vec3 = (0.0, 0.0, 0.0)
         self._robot_pub = bus.publisher(k.robot_joint_targets, RobotJointTarget)
@@ -417,6 +427,17 @@ class CellLoop:
         self._status_pub = bus.publisher(k.loop_status, LoopStatus)
         self._event_pub = bus.publisher(k.mission_events, MissionEvent)
         self.stats = CycleStats(rate_hz=cfg.loop.rate_hz)
+        # Per-stage timing (LOOP_STAGES): this cycle's laps, the previous cycle's (published
+        # in LoopState), and their sums and maxima since the last status.
+        self.timer_ns = timer_ns
+        n = len(LOOP_STAGES)
+        self._lap_ns = [0] * n
+        self._stage_last: Stages = NO_STAGES
+        self._stage_sum = [0] * n
+        self._stage_max = [0] * n
+        self._stage_cycles = 0
+        self._compute_max_ns = 0
+        self._period_ms = 1e3 / cfg.loop.rate_hz
 
         self.mode = Mode.IDLE
         self.phase = Phase.IDLE
@@ -661,25 +682,68 @@ class CellLoop:
             return np.concatenate([[fb.track_m], arm])
         return arm
 
+    def _on_robot_feedback(self, m: RobotFeedback, rx_ns: int) -> None:
+        self.robot_fb.offer(m, rx_ns)
+        self._fb_hist.append(m)
+
     def cycle(self, slot: int, deadline_ns: int) -> None:
         """One cycle for period ``slot``, whose nominal start is ``deadline_ns``.
 
         Targets are stamped with the deadline (the instant they are meant for),
         so the drivers' speed and acceleration checks see the trajectory, not
         the scheduler's jitter. After skipped slots the trajectory advances by
-        all of them (at most ``max_catch_up`` periods).
+        all of them (at most ``max_catch_up`` periods), at the cost of one cycle:
+        estimation, the flight computer, the IK, the allocation, the checks and
+        publishing run once; only the compiled vehicle model integrates every
+        skipped period. So a late cycle is no later than a normal one, and the loop
+        recovers from a slow stretch instead of falling further behind.
         """
+        timer = self.timer_ns
+        t_start = timer()
+        laps = self._lap_ns
+        for i in range(len(laps)):
+            laps[i] = 0
         steps = 1 if self._slot is None else min(max(1, slot - self._slot), self.max_catch_up)
         self._slot = slot
         self._stamp_ns = deadline_ns
         self._apply_commands()
+        laps[0] = timer() - t_start
         if self.mode == Mode.PREPARE:
             self._cycle_prepare(steps)
         elif self.mode == Mode.FLYING:
             self._cycle_flying(steps)
         else:
             self._hold_all(park=self.mode == Mode.ABORTED)
+        if self.mode in (Mode.PREPARE, Mode.FLYING):
+            self._check_overrun()
         self._publish_state(deadline_ns)
+        self._end_cycle(timer() - t_start)
+
+    def _check_overrun(self) -> None:
+        """Abort once no cycle has been on time for ``loop.overrun_abort_ms``: a frozen loop
+        must stop the cell (the drivers already hold on their own staleness limits)."""
+        misses = self.stats.consecutive_misses
+        overrun_ms = misses * self._period_ms
+        limit = self.cfg.loop.overrun_abort_ms
+        if overrun_ms >= limit:
+            self._hold_all(park=False)
+            self.abort(
+                f"the loop produced no cycle on time for {overrun_ms:.0f} ms ({misses} "
+                f"consecutive missed deadlines; loop.overrun_abort_ms = {limit:.0f})"
+            )
+
+    def _end_cycle(self, total_ns: int) -> None:
+        laps = self._lap_ns
+        # Time not attributed to a stage (the move to the start, the mode logic) is the
+        # flight's: it is the trajectory's part of the cycle.
+        laps[2] += max(0, total_ns - sum(laps))
+        sums, maxs = self._stage_sum, self._stage_max
+        for i, v in enumerate(laps):
+            sums[i] += v
+            maxs[i] = max(maxs[i], v)
+        self._stage_cycles += 1
+        self._compute_max_ns = max(self._compute_max_ns, total_ns)
+        self._stage_last = tuple(v / 1e3 for v in laps)  # type: ignore[assignment]
 
     def _cycle_prepare(self, steps: int) -> None:
         assert self._prep is not None and self.prepared is not None
@@ -742,31 +806,36 @@ class CellLoop:
     def _cycle_flying(self, steps: int) -> None:
         flight, sc = self.flight, self.prepared
         assert flight is not None and sc is not None and self.ik_state is not None
+        timer, laps = self.timer_ns, self._lap_ns
+        t0 = timer()
+        dt_world = self.dt / self._time_scale
         if isinstance(flight, EstimatedFlight):
             samples = {name: self._drain(name) for name in self._sensors}
-            for i in range(steps):
-                batch = samples if i == 0 else _NO_SAMPLES
-                for ev in flight.step(
-                    self.t_s,
-                    self._stamp_ns - (steps - 1 - i) * round(self.dt * 1e9),
-                    self._head_attitude,
-                    batch["imu"],
-                    batch["gps"],
-                    batch["baro"],
-                    batch["attitude"],
-                    batch["landing_target"],
-                    self._offsets.at,
-                ):
-                    if ev.to_phase != ev.from_phase:
-                        self.event(ev.to_phase, ev.reason, ev.from_phase)
-                self.t_s += self.dt / self._time_scale
+            for ev in flight.step(
+                self.t_s,
+                self._stamp_ns,
+                self._head_attitude,
+                samples["imu"],
+                samples["gps"],
+                samples["baro"],
+                samples["attitude"],
+                samples["landing_target"],
+                self._offsets.at,
+                steps=steps,
+            ):
+                if ev.to_phase != ev.from_phase:
+                    self.event(ev.to_phase, ev.reason, ev.from_phase)
             self._p_est = flight.p_est
             self._p_deck_est = flight.p_deck_est
+            t1 = timer()
+            laps[1] += flight.estimation_ns
+            laps[2] += t1 - t0 - flight.estimation_ns
         else:
-            for _ in range(steps):
-                for frm, to, why in flight.step(self.t_s):
-                    self.event(to, why, frm)
-                self.t_s += self.dt / self._time_scale
+            for frm, to, why in flight.step(self.t_s, steps):
+                self.event(to, why, frm)
+            t1 = timer()
+            laps[2] += t1 - t0
+        self.t_s += steps * dt_world
         x = flight.x
         X_WB = pose(x[0:3], x[6:9])
         d = sc.scenario.deck.state(self.t_s)
@@ -778,34 +847,37 @@ class CellLoop:
         corr_C = m.X_CP @ correction_P @ m.X_PC
         self._offsets.record(self._stamp_ns, corr_C[:3, 3])  # what the head will measure
         X_RH = m.X_RC @ corr_C @ m.world_to_cell(X_WB) @ m.X_BH
-        # One IK step per elapsed period: the commands stay a trajectory in time, so
-        # the driver's speed and acceleration checks (on the stamps) see no spike.
-        for _ in range(steps):
-            self.ik_state, res = self.ik.step(self.ik_state, X_RH)
+        t2 = timer()
+        laps[3] += t2 - t1
+        # One IK step over every elapsed period: its window (the speed and acceleration
+        # limits) covers that time, so the commands stay a trajectory in time and the
+        # driver's checks (on the stamps) see no spike.
+        self.ik_state, res = self.ik.step(self.ik_state, X_RH, dt_s=steps * self.dt)
+        t3 = timer()
+        laps[4] += t3 - t2
         self.robot_verdict = res.verdict
         pc = check_pose(self.geom.platform, Xp[:3, 3], Xp[:3, :3])
         self.stewart_verdict = pc.verdict
+        refused = ""
         if not res.send:
+            refused = "robot target unreachable: " + "; ".join(res.reasons)
+        elif behind := self._behind(res):
+            refused = behind
+        elif not pc.ok:
+            refused = "platform pose refused: " + "; ".join(pc.reasons)
+        if refused:
+            laps[5] += timer() - t3
             self._hold_all(park=False)
-            self.abort("robot target unreachable: " + "; ".join(res.reasons))
+            self.abort(refused)
             return
-        behind = self._behind(res)
-        if behind:
-            self._hold_all(park=False)
-            self.abort(behind)
-            return
-        if not pc.ok:
-            self._hold_all(park=False)
-            self.abort("platform pose refused: " + "; ".join(pc.reasons))
-            return
-        self._send_robot(res.q, res.qd, res.verdict)
         lengths = leg_lengths(self.geom.platform, Xp[:3, 3], Xp[:3, :3])
         prev = self._prev_lengths
         speeds = np.zeros(6) if prev is None else (lengths - prev) / (steps * self.dt)
+        laps[5] += timer() - t3
+        self._send_robot(res.q, res.qd, res.verdict)
         self._send_stewart(lengths, speeds, StewartCommand.ENGAGE)
-        if self.stats.consecutive_misses >= self.cfg.loop.overrun_abort:
-            self.abort(f"{self.stats.consecutive_misses} consecutive missed deadlines")
-        elif isinstance(flight, EstimatedFlight) and flight.done:
+        t4 = timer()
+        if isinstance(flight, EstimatedFlight) and flight.done:
             self.mode = Mode.DONE
             self.armed = False
             self.detail = f"'{sc.scenario.name}' complete: {flight.done}"
@@ -815,6 +887,7 @@ class CellLoop:
             self.armed = False
             self.detail = f"'{sc.scenario.name}' complete"
             self.event(Phase.HOLD, f"scenario complete after {self.t_s:.1f} s")
+        laps[5] += timer() - t4
 
     def _send_robot(
         self, q: np.ndarray, qd: np.ndarray, verdict: Verdict, hold: bool = False
@@ -825,6 +898,7 @@ class CellLoop:
             track, track_v, arm, arm_v = float(q[0]), float(qd[0]), q[1:], qd[1:]
         else:
             track, track_v, arm, arm_v = 0.0, 0.0, q, qd
+        t0 = self.timer_ns()
         self._robot_pub.put(
             RobotJointTarget(
                 self._stamp_ns,
@@ -837,9 +911,11 @@ class CellLoop:
                 hold,
             )
         )
+        self._lap_ns[6] += self.timer_ns() - t0
 
     def _send_stewart(self, lengths: np.ndarray, speeds: np.ndarray, cmd: StewartCommand) -> None:
         self._prev_lengths = np.array(lengths)
+        t0 = self.timer_ns()
         self._stewart_pub.put(
             StewartLegTarget(
                 self._stamp_ns,
@@ -849,6 +925,7 @@ class CellLoop:
                 cmd,
             )
         )
+        self._lap_ns[6] += self.timer_ns() - t0
 
     def _hold_all(self, park: bool) -> None:
         # Hold at the last commanded position (no jump back to the lagging measurement: the
@@ -885,6 +962,7 @@ class CellLoop:
             rotors = u = (0.0, 0.0, 0.0, 0.0)
         lat = self.stats.lateness_ns[-1] / 1e3 if self.stats.lateness_ns else 0.0
         comp = self.stats.compute_ns[-1] / 1e3 if self.stats.compute_ns else 0.0
+        t0 = self.timer_ns()
         self._state_pub.put(
             LoopState(
                 now_ns,
@@ -904,11 +982,13 @@ class CellLoop:
                 comp,
                 lat,
                 self.stats.missed_deadlines,
+                self._stage_last,
             )
         )
         if now_ns - self._last_status_ns >= self.status_period_s * 1e9:
             self._last_status_ns = now_ns
             self.publish_status(now_ns)
+        self._lap_ns[6] += self.timer_ns() - t0
 
     def publish_status(self, now_ns: int) -> None:
         p = self.prepared
@@ -932,8 +1012,26 @@ class CellLoop:
                 self.stewart_verdict.name,
                 "no scenario selected" if p is None else p.check_text,
                 self.detail,
+                *self._take_stage_summary(),
+                st.max_consecutive_misses,
+                st.max_consecutive_misses * self._period_ms,
             )
         )
+
+    def _take_stage_summary(self) -> tuple[Stages, Stages, float]:
+        """(mean, max per stage, longest cycle) since the previous status, µs; then reset."""
+        n = self._stage_cycles
+        if n == 0:
+            return NO_STAGES, NO_STAGES, 0.0
+        mean = tuple(v / n / 1e3 for v in self._stage_sum)
+        mx = tuple(v / 1e3 for v in self._stage_max)
+        longest = self._compute_max_ns / 1e3
+        for i in range(len(self._stage_sum)):
+            self._stage_sum[i] = 0
+            self._stage_max[i] = 0
+        self._stage_cycles = 0
+        self._compute_max_ns = 0
+        return mean, mx, longest  # type: ignore[return-value]
 
 
 def _appender(q: deque[Any]) -> Callable[[Any, int], None]:

@@ -99,12 +99,18 @@ class Periodic:
         gc_off: bool = True,
         window: int = 4096,
         history: bool = False,
+        clock_ns: Callable[[], int] = time.perf_counter_ns,
+        sleep: Callable[[float], None] = time.sleep,
     ) -> None:
         if not 1.0 <= rate_hz <= 10_000.0:
             raise ValueError(f"rate {rate_hz} Hz out of range")
         self.period_ns = round(1e9 / rate_hz)
         self.spin_ns = int(spin_us * 1e3)
         self.gc_off = gc_off
+        # The wall clock and the sleep, injectable: a test runs the scheduler on simulated
+        # time (a cycle "costs" what the test says) to show how it behaves when late.
+        self._clock_ns = clock_ns
+        self._sleep = sleep
         # ``window``: how many recent cycles the published percentiles cover (computed on
         # the cycle's thread: a window of a whole run would cost milliseconds each time).
         # ``history``: also keep every cycle's lateness and compute time, for a benchmark.
@@ -169,7 +175,7 @@ class Periodic:
         should_stop: Callable[[], bool] = lambda: False,
         max_cycles: int | None = None,
     ) -> CycleStats:
-        clock = time.perf_counter_ns
+        clock, sleep = self._clock_ns, self._sleep
         period, spin = self.period_ns, self.spin_ns
         stats = self.stats
         lateness, compute = stats.lateness_ns, stats.compute_ns
@@ -187,7 +193,7 @@ class Periodic:
                 # Sleep most of the way, then spin to the deadline.
                 remaining = deadline - now
                 if remaining > spin:
-                    time.sleep((remaining - spin) / 1e9)
+                    sleep((remaining - spin) / 1e9)
                 while clock() < deadline:
                     pass
                 start = clock()

@@ -6,10 +6,23 @@ from hilmsg.codec import Message
 from hilmsg.frames import Vec3, Vec4
 from hilmsg.mission import Phase
 
+# The stages of a cycle, in the order of every per-stage tuple below (µs):
+#   commands    operator commands applied (select, arm, abort, reset)
+#   estimation  sensor samples mapped to the world, the vehicle filter and the deck estimator
+#   flight      mission phases, guidance, the control law and the vehicle model
+#   allocation  world → cell mapping and the deck allocation (platform / head shares)
+#   ik          the robot's inverse kinematics
+#   checks      the platform pose check, leg lengths, the tracking and abort checks
+#   publish     targets, state and status onto the bus
+LOOP_STAGES = ("commands", "estimation", "flight", "allocation", "ik", "checks", "publish")
+Stages = tuple[float, float, float, float, float, float, float]
+NO_STAGES: Stages = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
 
 @dataclass(frozen=True, slots=True)
 class LoopState(Message):
     TYPE_ID = 0x0402
+    VERSION = 2
     stamp_ns: int
     seq: int
     t_s: float
@@ -27,6 +40,9 @@ class LoopState(Message):
     compute_us: float
     lateness_us: float
     overruns: int
+    # The previous cycle's time in each stage (LOOP_STAGES; this cycle's publish is not over
+    # when it is sent), µs: a long cycle names the stage it was spent in.
+    stage_us: Stages = NO_STAGES
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,6 +50,7 @@ class LoopStatus(Message):
     """The loop's mission and timing summary, a few times per second and on every change."""
 
     TYPE_ID = 0x0403
+    VERSION = 2
     stamp_ns: int
     seq: int
     scenario: str
@@ -51,3 +68,12 @@ class LoopStatus(Message):
     stewart_verdict: str
     scenario_check: str  # "" when the selected scenario is reachable, else where and why not
     detail: str  # human-readable state, e.g. why the loop holds
+    # Per stage (LOOP_STAGES), the mean and the longest over the cycles since the previous
+    # status (µs), and the longest cycle among them.
+    stage_us_mean: Stages = NO_STAGES
+    stage_us_max: Stages = NO_STAGES
+    compute_us_max: float = 0.0
+    # The longest run of consecutive missed deadlines since the loop started, in periods
+    # and in ms (the abort on overruns, loop.overrun_abort_ms, is stated in ms).
+    max_consecutive_misses: int = 0
+    longest_overrun_ms: float = 0.0

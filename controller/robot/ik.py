@@ -529,16 +529,17 @@ class RealTimeIk:
         return q, it, ep, er
 
     def _window(
-        self, state: IkState, blo: FloatArray, bhi: FloatArray
+        self, state: IkState, blo: FloatArray, bhi: FloatArray, dt: float
     ) -> tuple[FloatArray, FloatArray]:
-        """:func:`step_window`, with a fast path when every axis is far from its bounds."""
+        """:func:`step_window` over ``dt``, with a fast path when every axis is far from its
+        bounds (the precomputed distances hold for the nominal period; a longer ``dt``
+        takes the general path)."""
         q = state.q
-        if (np.minimum(q - blo, bhi - q) >= self._far).all():
-            dt = self.options.dt_s
+        if dt == self.options.dt_s and (np.minimum(q - blo, bhi - q) >= self._far).all():
             low = q + np.maximum(state.qd - self._dv, -self._speed) * dt
             high = q + np.minimum(state.qd + self._dv, self._speed) * dt
             return np.minimum(low, high), high
-        return step_window(q, state.qd, self.options.dt_s, blo, bhi, self._speed, self._accel)
+        return step_window(q, state.qd, dt, blo, bhi, self._speed, self._accel)
 
     def _reconfiguration(self, q_star: FloatArray, q_now: FloatArray) -> str | None:
         """Why reaching ``q_star`` from ``q_now`` is a reconfiguration, not a catch-up (or None).
@@ -561,7 +562,7 @@ class RealTimeIk:
         return None
 
     def _catch_up(
-        self, state: IkState, q_star: FloatArray, lo: FloatArray, hi: FloatArray
+        self, state: IkState, q_star: FloatArray, lo: FloatArray, hi: FloatArray, dt: float
     ) -> FloatArray:
         """Per axis, the fastest move towards a (moving) goal ``q_star`` without overshoot.
 
@@ -573,7 +574,6 @@ class RealTimeIk:
         """
         if np.all(q_star >= lo) and np.all(q_star <= hi):
             return q_star.copy()  # the goal is feasible this very cycle: take it
-        dt = self.options.dt_s
         v_goal = np.zeros(self._nq)
         if state.q_goal is not None:
             v_goal = np.clip((q_star - state.q_goal) / dt, -self._speed, self._speed)
@@ -589,18 +589,28 @@ class RealTimeIk:
         er = pin.log3(M.rotation.T @ target.rotation)
         return math.sqrt(float(dp @ dp)), math.sqrt(float(er @ er))
 
-    def step(self, state: IkState, X_RH: ArrayLike) -> tuple[IkState, IkResult]:
-        """One cycle: the command towards ``X_RH`` (4×4, head in R) and the next state."""
+    def step(
+        self, state: IkState, X_RH: ArrayLike, dt_s: float | None = None
+    ) -> tuple[IkState, IkResult]:
+        """One cycle: the command towards ``X_RH`` (4×4, head in R) and the next state.
+
+        ``dt_s`` is the time since the previous command (default: one period,
+        ``options.dt_s``). After skipped periods the loop takes one step over all of
+        them: the window (speed and acceleration limits) covers that time, so the
+        command is as far as the robot may go in it, and no further.
+        """
         opts = self.options
+        dt = opts.dt_s if dt_s is None else float(dt_s)
+        if not dt > 0.0 or not math.isfinite(dt):
+            raise ValueError(f"dt_s {dt_s!r} must be a positive time")
         X = np.asarray(X_RH, dtype=np.float64)
         if X.shape != (4, 4) or not math.isfinite(float(X.sum())):  # NaN/inf anywhere
             return state_hold(state), _unreachable(state, ("target pose is not finite",))
         target = _se3(X)
         blo, bhi = self._bounds[state.branch]
-        lo, hi = self._window(state, blo, bhi)
+        lo, hi = self._window(state, blo, bhi, dt)
         s_pref = self.preferred_track(X)
         # Warm start: the previous command extrapolated at its speed and acceleration.
-        dt = opts.dt_s
         pred = state.q + state.qd * dt
         if state.qdd is not None:
             pred += (0.5 * dt * dt) * state.qdd
@@ -634,7 +644,7 @@ class RealTimeIk:
                 # A goal inside the window is taken exactly; otherwise the catch-up
                 # point is short of the target by construction (no polish: it could
                 # not converge, and it would undo the braking profile).
-                q_cu = self._catch_up(state, oracle.q, lo, hi)
+                q_cu = self._catch_up(state, oracle.q, lo, hi, dt)
                 reseeded = True
                 ep, er = self._pose_error(q_cu, target)
                 q = q_cu
@@ -670,9 +680,9 @@ class RealTimeIk:
                     f"{math.degrees(er):.2f}° away"
                 )
                 return state_hold(state), _unreachable(state, tuple(reasons), ep, er, iters)
-        qd = (q - state.q) / opts.dt_s
+        qd = (q - state.q) / dt
         result = IkResult(verdict, q, qd, ep, er, iters, reseeded, tuple(reasons))
-        qdd = (qd - state.qd) / opts.dt_s
+        qdd = (qd - state.qd) / dt
         return IkState(q=q, qd=qd, branch=state.branch, q_goal=q_goal, qdd=qdd), result
 
 

@@ -133,11 +133,11 @@ def _fly_paper_with_the_target_jumping(jump_m: float) -> PerfectCell:
     cell.command(CommandKind.ARM, "paper")
     real_step = cell.loop.ik.step
 
-    def jumped(state, X_RH):
+    def jumped(state, X_RH, dt_s=None):
         if cell.loop.mode == Mode.FLYING and cell.loop.t_s > 2.0:
             X_RH = X_RH.copy()
             X_RH[2, 3] += jump_m
-        return real_step(state, X_RH)
+        return real_step(state, X_RH, dt_s)
 
     cell.loop.ik.step = jumped  # the loop's IK, fed a target that runs away
     slot = 1
