@@ -438,6 +438,7 @@ class CellLoop:
         self._stage_cycles = 0
         self._compute_max_ns = 0
         self._period_ms = 1e3 / cfg.loop.rate_hz
+        self._warmed: set[str] = set()  # flight kinds warmed up in this process
 
         self.mode = Mode.IDLE
         self.phase = Phase.IDLE
@@ -500,9 +501,18 @@ class CellLoop:
         future.add_done_callback(lambda f: self._checked(prepared, f))
 
     def _checked(self, prepared: PreparedScenario, future: Future[Any]) -> None:
+        # The warm-up runs on a thread of its own: this callback runs on the executor's
+        # management thread, which must stay free.
+        threading.Thread(
+            target=self._finish_check, args=(prepared, future), name="warm-up", daemon=True
+        ).start()
+
+    def _finish_check(self, prepared: PreparedScenario, future: Future[Any]) -> None:
         try:
             text, q_start, lengths = future.result()
             prepared.q_start, prepared.lengths_start, prepared.check_text = q_start, lengths, text
+            if not text:
+                self.warm_up(prepared)
         except Exception as exc:  # a check that crashes is a failed check, said why
             log.exception("scenario check failed")
             prepared.check_text = f"reachability check failed: {exc}"
@@ -517,11 +527,77 @@ class CellLoop:
                 None if prepared.ideal else prepared.spec,
             )
             prepared.q_start, prepared.lengths_start, prepared.check_text = q_start, lengths, text
+            if not text:
+                self.warm_up(prepared)
         except Exception as exc:  # a check that crashes is a failed check, said why
             log.exception("scenario check failed")
             prepared.check_text = f"reachability check failed: {exc}"
         finally:
             prepared.done.set()
+
+    def new_flight(self, prepared: PreparedScenario) -> IdealFlight | EstimatedFlight:
+        """The flight stage of ``prepared``, at its start."""
+        substeps = self.cfg.loop.physics_substeps
+        dt_world = self.dt / self._time_scale
+        if prepared.ideal:
+            return IdealFlight(prepared.scenario, dt_world, substeps)
+        return EstimatedFlight(
+            prepared.spec,
+            self.mapper,
+            dt_world,
+            substeps,
+            head_lag_s=self.cfg.loop.head_lag_s,
+            clock_ns=self.timer_ns,
+        )
+
+    def warm_up(self, prepared: PreparedScenario) -> None:
+        """Call, once, everything a flight of ``prepared`` will call, before the scenario is
+        reported ready (off the cycle's thread; the loop is disarmed).
+
+        The first call of a path is expensive: compiled kernels load from numba's cache (or
+        compile, on a fresh clone), the IK's oracle and the allocation's stroke search build
+        their state, the codec compiles a message layout. Paid in a flying cycle, any of
+        them is a stall of tens of ms to a second. Here they are paid on throwaway objects:
+        the flight stage (on the sensors: a whole simulated flight of the scenario through
+        the flight computer; on ideal knowledge: a few seconds of the law and the model),
+        a second IK driven onto and beyond the start pose (its catch-up and reach oracle),
+        the deck allocation, the platform check, the leg lengths and the messages.
+        """
+        t0 = time.perf_counter()
+        kind = "ideal" if prepared.ideal else "sensors"
+        if kind not in self._warmed:
+            if prepared.ideal:
+                flight = self.new_flight(prepared)
+                assert isinstance(flight, IdealFlight)
+                for i in range(500):
+                    flight.step(i * self.dt, 1 + i % 2)
+            else:
+                from controller.flight_sim import fly
+
+                fly(prepared.spec, seed=0)
+                self.new_flight(prepared)
+            geom = self.geom
+            ik = geom.new_ik()
+            q0 = prepared.q_start
+            if q0 is not None:
+                X = ik.robot.fk_head(q0)
+                state = ik.initial_state(q0)
+                state, _ = ik.step(state, X)
+                far = X.copy()
+                far[2, 3] += 0.3  # beyond this cycle's window: the catch-up and the oracle
+                state, _ = ik.step(state, far, dt_s=2 * self.dt)
+                ik.reach(far, branch=state.branch)
+            allocator = DeckAllocator(geom)
+            X_WD = _deck_pose(prepared.scenario, 0.0)
+            Xp, _corr = allocator(geom.mapping.deck_target(X_WD))
+            allocator(geom.mapping.deck_target(X_WD))
+            check_pose(geom.platform, Xp[:3, 3], Xp[:3, :3])
+            leg_lengths(geom.platform, Xp[:3, 3], Xp[:3, :3])
+            MissionEvent(0, 0, 0.0, Phase.IDLE, Phase.PREPARE, "warm-up").encode()
+            self._warmed.add(kind)
+        log.info(
+            "warm-up for '%s' (%s): %.2f s", prepared.scenario.name, kind, time.perf_counter() - t0
+        )
 
     def _apply_commands(self) -> None:
         while self._commands:
@@ -779,19 +855,10 @@ class CellLoop:
         assert q0 is not None
         cfg = self.ik.robot.config
         self.ik_state = self.ik.initial_state(np.clip(q0, cfg.lower, cfg.upper))
-        substeps = self.cfg.loop.physics_substeps
-        dt_world = self.dt / self._time_scale
+        self.flight = self.new_flight(self.prepared)
         if self.prepared.ideal:
-            self.flight = IdealFlight(sc, dt_world, substeps)
             first = Phase.APPROACH
         else:
-            self.flight = EstimatedFlight(
-                self.prepared.spec,
-                self.mapper,
-                dt_world,
-                substeps,
-                head_lag_s=self.cfg.loop.head_lag_s,
-            )
             first = Phase.SEARCH
             for q in self._sensors.values():
                 q.clear()  # only what is measured from now on
