@@ -39,6 +39,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from controller._jit import jit
 from controller.robot.ik import RealTimeIk
 from controller.robot.se3 import frozen, inverse, is_rigid
 from controller.stewart_kinematics import (
@@ -249,6 +250,128 @@ def max_offset(
     frac = np.where(g_hi > g_lo, np.clip(-g_lo / np.where(g_hi > g_lo, g_hi - g_lo, 1.0), 0, 1), 0)
     d_star = np.where(g_hi > 0.0, lo + frac * (hi - lo), hi)
     return np.asarray(np.where(inside, d_star, 0.0), dtype=np.float64)
+
+
+@jit
+def _violation_one(
+    px: float,
+    py: float,
+    pz: float,
+    R: FloatArray,
+    b_D: FloatArray,
+    a_P: FloatArray,
+    upper: float,
+    lower: float,
+    beta: float,
+) -> float:
+    """:func:`_stroke_violation` of one pose, compiled (the loop's allocation, per cycle)."""
+    z = np.empty(12)
+    for k in range(6):
+        bx, by, bz = b_D[k, 0], b_D[k, 1], b_D[k, 2]
+        lx = R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz + px - a_P[k, 0]
+        ly = R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz + py - a_P[k, 1]
+        lz = R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz + pz - a_P[k, 2]
+        L = math.sqrt(lx * lx + ly * ly + lz * lz)
+        z[k] = (L - upper) * beta
+        z[6 + k] = (lower - L) * beta
+    zmax = z[0]
+    for v in z:
+        zmax = max(zmax, v)
+    total = 0.0
+    for v in z:
+        total += math.exp(v - zmax)
+    return float((zmax + math.log(total)) / beta)
+
+
+@jit
+def _max_offset_one(
+    p0: FloatArray,
+    u: FloatArray,
+    R: FloatArray,
+    b_D: FloatArray,
+    a_P: FloatArray,
+    upper: float,
+    lower: float,
+    span: float,
+    beta: float,
+    grid: int,
+) -> float:
+    """:func:`max_offset` for one direction, compiled: the same two bracketing rounds and
+    interpolation, evaluated point by point up to the first crossing."""
+    if _violation_one(p0[0], p0[1], p0[2], R, b_D, a_P, upper, lower, beta) > 0.0:
+        return 0.0
+    d = np.empty(grid)
+    g = np.empty(grid)
+    lo, hi = 0.0, span
+    g_lo = g_hi = 0.0
+    for _ in range(2):
+        first = grid - 1
+        n = 0
+        for j in range(grid):
+            d[j] = lo + (hi - lo) * (j / (grid - 1))
+            g[j] = _violation_one(
+                p0[0] + d[j] * u[0],
+                p0[1] + d[j] * u[1],
+                p0[2] + d[j] * u[2],
+                R,
+                b_D,
+                a_P,
+                upper,
+                lower,
+                beta,
+            )
+            n = j + 1
+            if g[j] > 0.0:
+                first = j
+                break
+        if first < 1:
+            first = 1
+            if n < 2:
+                d[1] = lo + (hi - lo) / (grid - 1)
+                g[1] = _violation_one(
+                    p0[0] + d[1] * u[0],
+                    p0[1] + d[1] * u[1],
+                    p0[2] + d[1] * u[2],
+                    R,
+                    b_D,
+                    a_P,
+                    upper,
+                    lower,
+                    beta,
+                )
+        lo, hi = d[first - 1], d[first]
+        g_lo, g_hi = g[first - 1], g[first]
+    if g_hi <= 0.0:
+        return hi
+    frac = 0.0
+    if g_hi > g_lo:
+        frac = min(1.0, max(0.0, -g_lo / (g_hi - g_lo)))
+    return lo + frac * (hi - lo)
+
+
+def max_offset_one(
+    geom: StewartGeometry,
+    u: FloatArray,
+    R_PD: FloatArray,
+    smoothing_m: float = 0.01,
+    grid: int = 48,
+) -> float:
+    """:func:`max_offset` of one direction ``u`` (3,) and attitude ``R_PD`` (3, 3), compiled
+    (~µs, against ~0.2–1 ms vectorised for one direction): the loop's deck allocation."""
+    return float(
+        _max_offset_one(
+            np.ascontiguousarray(geom.neutral_p_PD, dtype=np.float64),
+            np.ascontiguousarray(u, dtype=np.float64),
+            np.ascontiguousarray(R_PD, dtype=np.float64),
+            geom.b_D,
+            geom.a_P,
+            geom.stroke_upper_m,
+            geom.stroke_lower_m,
+            2.0 * (geom.leg_max_m - geom.leg_min_m),
+            1.0 / smoothing_m,
+            grid,
+        )
+    )
 
 
 def allocate_deck(

@@ -51,7 +51,7 @@ from controller.cell_mapping import (
     Allocation,
     allocate_deck,
     check_scenario,
-    max_offset,
+    max_offset_one,
     soft_saturate,
 )
 from controller.closed_loop import simulate
@@ -273,7 +273,7 @@ class DeckAllocator:
         self._age += 1
         if self._limit is None or turned or self._age >= self.refresh:
             first = self._limit is None
-            self._limit = float(max_offset(g.platform, u[None, :], R[None, :, :])[0])
+            self._limit = max_offset_one(g.platform, u, R)
             self._u, self._R, self._age = u, R.copy(), 0
             self.recomputed += 1
             if first:

@@ -13,6 +13,7 @@ from controller.cell_mapping import (
     allocate_deck,
     check_scenario,
     max_offset,
+    max_offset_one,
     soft_saturate,
 )
 from controller.robot import RealTimeIk, RobotConfig, build_model
@@ -202,3 +203,15 @@ def test_max_offset_matches_the_heave_range() -> None:
     assert 0.31 < got[1] < 0.34
     too_tilted = max_offset(GEOM, up[:1], rotation_from_rpy(0.8, 0.0, 0.0)[None])
     assert too_tilted[0] == 0.0
+
+
+def test_the_compiled_single_direction_max_offset_is_the_vectorised_one() -> None:
+    """The loop's allocation uses the compiled one (µs a call): same search, same result."""
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        R = rotation_from_rpy(*rng.uniform(-0.5, 0.5, 3))  # some do not fit at all: 0
+        expected = float(max_offset(GEOM, u[None], R[None])[0])
+        assert max_offset_one(GEOM, u, R) == pytest.approx(expected, abs=1e-12)
+    assert max_offset_one(GEOM, np.array([0.0, 0.0, 1.0]), rotation_from_rpy(0.8, 0, 0)) == 0.0
