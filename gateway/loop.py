@@ -372,6 +372,7 @@ class CellLoop:
     """
 
     status_period_s = 0.2
+    idle_state_every = 10  # disarmed: LoopState every 10th cycle (25 Hz) and on phase changes
     # Periods a late cycle makes up for (100 ms at 250 Hz: the vehicle model's integration
     # of them costs ~0.1 ms); beyond, the trajectory slips (scenario time falls behind).
     max_catch_up = 25
@@ -439,6 +440,8 @@ class CellLoop:
         self._compute_max_ns = 0
         self._period_ms = 1e3 / cfg.loop.rate_hz
         self._warmed: set[str] = set()  # flight kinds warmed up in this process
+        self._state_count = 0
+        self._state_phase: Phase | None = None
 
         self.mode = Mode.IDLE
         self.phase = Phase.IDLE
@@ -1015,6 +1018,20 @@ class CellLoop:
         self._prev_lengths = None
 
     def _publish_state(self, now_ns: int) -> None:
+        # Every cycle while armed (the recording, the report and the end-to-end measure use
+        # them all); disarmed, the state changes only by command, and a tenth of the rate
+        # serves the dashboard (whose telemetry is decimated to 25 Hz anyway).
+        self._state_count += 1
+        if (
+            not self.armed
+            and self.phase == self._state_phase
+            and self._state_count % self.idle_state_every
+        ):
+            t0 = self.timer_ns()
+            self._maybe_status(now_ns)
+            self._lap_ns[6] += self.timer_ns() - t0
+            return
+        self._state_phase = self.phase
         fl = self.flight
         if fl is not None:
             x = fl.x
@@ -1052,10 +1069,13 @@ class CellLoop:
                 self._stage_last,
             )
         )
+        self._maybe_status(now_ns)
+        self._lap_ns[6] += self.timer_ns() - t0
+
+    def _maybe_status(self, now_ns: int) -> None:
         if now_ns - self._last_status_ns >= self.status_period_s * 1e9:
             self._last_status_ns = now_ns
             self.publish_status(now_ns)
-        self._lap_ns[6] += self.timer_ns() - t0
 
     def publish_status(self, now_ns: int) -> None:
         p = self.prepared
