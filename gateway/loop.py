@@ -67,7 +67,7 @@ from gateway.config import CellConfig
 from gateway.estimated_flight import EstimatedFlight
 from gateway.rt import CycleStats, Periodic, PhaseLock
 from gateway.sensor_mapping import OffsetHistory, SensorMapper
-from hilmsg.bus import Bus, Latest
+from hilmsg.bus import Bus, Latest, Poller
 from hilmsg.command import CommandKind, MissionCommand
 from hilmsg.errors import ConfigError
 from hilmsg.keys import Keys
@@ -402,24 +402,28 @@ class CellLoop:
         self._offsets = OffsetHistory()  # the allocation's shift of the head, per cycle
         self._behind_since_ns: int | None = None  # the head beyond the tracking limits since
         k = self.keys
+        # Inputs are polled by the cycle itself, at its start (Bus.poller): no thread of this
+        # process wakes when a sample arrives, so the cycle never waits for the interpreter
+        # lock (a thread per subscription woke 500 times a second for the feedback alone).
         # The newest robot feedback, and the recent ones: the head's attitude at each IMU
-        # sample's stamp. One subscription feeds both (each costs a thread's wake-up and a
-        # decode per datagram, 250 a second).
+        # sample's stamp.
         self.robot_fb: Latest[RobotFeedback] = Latest()
         self._fb_hist: deque[RobotFeedback] = deque(maxlen=128)
-        bus.subscribe(k.robot_feedback, RobotFeedback, self._on_robot_feedback)
-        self.stewart_fb = bus.latest(k.stewart_feedback, StewartFeedback)
+        self._robot_poll = bus.poller(k.robot_feedback, RobotFeedback, 64)
+        self.stewart_fb: Latest[StewartFeedback] = Latest()
+        self._stewart_poll = bus.poller(k.stewart_feedback, StewartFeedback, 16)
         self._commands: deque[MissionCommand] = deque(maxlen=64)
-        bus.subscribe(k.mission_command, MissionCommand, lambda m, _t: self._commands.append(m))
+        self._command_poll = bus.poller(k.mission_command, MissionCommand, 64)
         # Sensor samples since the last cycle (the drivers publish them in the cell frame).
         # A cell that flies on ideal knowledge does not use them (the recorder still records
         # them): it does not subscribe, so they never cross into this process.
         self._sensors: dict[str, deque[Any]] = {}
+        self._sensor_polls: list[tuple[Poller[Any], deque[Any]]] = []
         for name, cls in _SENSOR_TYPES.items():
             q: deque[Any] = deque(maxlen=512)
             self._sensors[name] = q
             if not cfg.loop.ideal_sensors:
-                bus.subscribe(k.sensor(name), cls, _appender(q))
+                self._sensor_polls.append((bus.poller(k.sensor(name), cls, 512), q))
         self._p_est: Vec3 = (0.0, 0.0, 0.0)
         self._p_deck_est: Vec3 = (0.0, 0.0, 0.0)
         self._robot_pub = bus.publisher(k.robot_joint_targets, RobotJointTarget)
@@ -713,7 +717,7 @@ class CellLoop:
         kinematics. On a cell at scale s an attitude error δ maps to an error of
         g·(1/s − 1)·δ in the vehicle's specific force (gateway/sensor_mapping.py), so the
         attitude must be the one at the sample's instant, not the newest."""
-        hist = tuple(self._fb_hist)  # one copy: the bus thread appends to the deque
+        hist = tuple(self._fb_hist)
         if not hist:
             return np.asarray(self.geom.robot_config.X_CR)[:3, :3]
         after = None
@@ -761,9 +765,17 @@ class CellLoop:
             return np.concatenate([[fb.track_m], arm])
         return arm
 
-    def _on_robot_feedback(self, m: RobotFeedback, rx_ns: int) -> None:
-        self.robot_fb.offer(m, rx_ns)
-        self._fb_hist.append(m)
+    def poll_inputs(self) -> None:
+        """Take in what arrived since the last cycle: feedback, sensor samples, commands."""
+        now = self.clock_ns()
+        for fb, rx in self._robot_poll.drain(now):
+            self.robot_fb.offer(fb, rx)
+            self._fb_hist.append(fb)
+        for sfb, rx in self._stewart_poll.drain(now):
+            self.stewart_fb.offer(sfb, rx)
+        self._commands.extend(cmd for cmd, _rx in self._command_poll.drain(now))
+        for poll, q in self._sensor_polls:
+            q.extend(m for m, _rx in poll.drain(now))
 
     def cycle(self, slot: int, deadline_ns: int) -> None:
         """One cycle for period ``slot``, whose nominal start is ``deadline_ns``.
@@ -785,6 +797,7 @@ class CellLoop:
         steps = 1 if self._slot is None else min(max(1, slot - self._slot), self.max_catch_up)
         self._slot = slot
         self._stamp_ns = deadline_ns
+        self.poll_inputs()
         self._apply_commands()
         laps[0] = timer() - t_start
         if self.mode == Mode.PREPARE:

@@ -23,6 +23,7 @@ import contextlib
 import json
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, Literal, Protocol, TypeVar
@@ -133,9 +134,52 @@ class Bus(Protocol):
     def subscribe_raw(
         self, key: str, callback: Callable[[str, bytes, int], None]
     ) -> Subscription: ...
+    def poller(self, key: str, cls: type[M], capacity: int = 64) -> Poller[M]: ...
     def declare_alive(self, key: str) -> None: ...
     def watch_alive(self, key: str, callback: Callable[[str, bool], None]) -> None: ...
     def close(self) -> None: ...
+
+
+class Poller(Generic[M]):
+    """A subscription read by its owner's own loop, with no thread of its own.
+
+    Samples wait in a ring of ``capacity`` (the oldest are dropped when it is full);
+    :meth:`drain` takes them all,
+    oldest first, decoded, each stamped with the time of the drain (``rx_ns``: a loop
+    that drains every cycle knows each sample's arrival to within a cycle). Nothing runs
+    when a sample arrives: no thread wakes, no interpreter lock is taken, so a periodic
+    loop that polls its inputs once per cycle shares the interpreter with nobody.
+    Samples that do not decode are counted (``decode_errors``, ``last_error``), never
+    returned. Not thread-safe: one owner drains it.
+    """
+
+    def __init__(self, cls: type[M], take: Callable[[], Any | None], close: Callable[[], None]):
+        self._cls = cls
+        self._take = take
+        self._close = close
+        self.count = 0
+        self.decode_errors = 0
+        self.last_error = ""
+
+    def drain(self, now_ns: int | None = None) -> list[tuple[M, int]]:
+        """Every sample received since the last drain, oldest first, as (message, rx_ns)."""
+        rx = time.monotonic_ns() if now_ns is None else now_ns
+        out: list[tuple[M, int]] = []
+        decode = self._cls.decode
+        while True:
+            payload = self._take()
+            if payload is None:
+                return out
+            try:
+                out.append((decode(payload), rx))
+            except DecodeError as exc:
+                self.decode_errors += 1
+                self.last_error = str(exc)
+                continue
+            self.count += 1
+
+    def close(self) -> None:
+        self._close()
 
 
 def _decoding_callback(
@@ -277,6 +321,28 @@ class ZenohBus:
         self._declare(key, 8, lambda sample, rx: decode(sample.payload.to_bytes(), rx))
         return holder
 
+    def poller(self, key: str, cls: type[M], capacity: int = 64) -> Poller[M]:
+        ring: Any = self._zenoh.handlers.RingChannel(capacity)
+        sub = self._keep(self._session.declare_subscriber(key, ring))
+        receiver = sub.handler
+
+        def take() -> bytes | None:
+            try:
+                sample = receiver.try_recv()
+            except Exception:
+                return None  # closed: the subscription was undeclared
+            return None if sample is None else bytes(sample.payload.to_bytes())
+
+        def close() -> None:
+            with self._lock:
+                if sub not in self._owned:
+                    return
+                self._owned.remove(sub)
+            with contextlib.suppress(Exception):
+                sub.undeclare()
+
+        return Poller(cls, take, close)
+
     def declare_alive(self, key: str) -> None:
         self._keep(self._session.liveliness().declare_token(key))
 
@@ -396,6 +462,11 @@ class InMemoryBus:
         handle = _decoding_callback(cls, holder.offer, on_error)
         self._hub["subs"].append((key, lambda _k, p, t: handle(p, t)))
         return holder
+
+    def poller(self, key: str, cls: type[M], capacity: int = 64) -> Poller[M]:
+        ring: deque[bytes] = deque(maxlen=capacity)
+        sub = self._add(key, lambda _k, p, _t: ring.append(p))
+        return Poller(cls, lambda: ring.popleft() if ring else None, sub.close)
 
     def declare_alive(self, key: str) -> None:
         self._tokens.append(key)

@@ -7,14 +7,15 @@ from hilmsg.frames import Vec3, Vec4
 from hilmsg.mission import Phase
 
 # The stages of a cycle, in the order of every per-stage tuple below (µs):
-#   commands    operator commands applied (select, arm, abort, reset)
+#   inputs      the bus inputs taken in (feedback, sensor samples, commands) and the operator's
+#               commands applied (select, arm, abort, reset)
 #   estimation  sensor samples mapped to the world, the vehicle filter and the deck estimator
 #   flight      mission phases, guidance, the control law and the vehicle model
 #   allocation  world → cell mapping and the deck allocation (platform / head shares)
 #   ik          the robot's inverse kinematics
 #   checks      the platform pose check, leg lengths, the tracking and abort checks
 #   publish     targets, state and status onto the bus
-LOOP_STAGES = ("commands", "estimation", "flight", "allocation", "ik", "checks", "publish")
+LOOP_STAGES = ("inputs", "estimation", "flight", "allocation", "ik", "checks", "publish")
 Stages = tuple[float, float, float, float, float, float, float]
 NO_STAGES: Stages = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
