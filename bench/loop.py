@@ -14,6 +14,12 @@ minutes: the loop's scheduler with an empty cycle in a separate process
 loop's missed-deadline ratio over the floor's. On a VM whose stalls alone
 miss deadlines, a ratio near 1 says the loop adds nothing to them.
 
+Targets (issue 14, per phase, each a ``…_ok`` key, all of them ``targets_met``):
+missed deadlines ≤ 1.5 × the floor's (``missed_vs_floor`` ≤ 1.5; when the floor
+misses none, at most 1), ``max_consecutive_misses`` ≤ max(3, the floor's + 1),
+``lateness_us_p99`` ≤ 500. ``longest_overrun_ms`` is that longest run in ms, to
+read against the loop's abort on overruns (``overrun_abort_ms``).
+
 ``end_to_end_ms_*`` is measured through the real processes: the emulated cell,
 the drivers and the loop fly the paper's scenario (``hilgw run --fly paper``),
 and from the run's recording, for every IMU sample of the flight: from its arrival on
@@ -210,10 +216,36 @@ def _phase(duration_s: float, rate_hz: float, realtime: bool) -> dict[str, Any]:
         "compute_us_median": round(float(np.median(comp)), 2),
         "compute_us_p99": round(float(np.percentile(comp, 99)), 2),
         "max_consecutive_misses": stats.max_consecutive_misses,
+        "longest_overrun_ms": round(stats.max_consecutive_misses * 1e3 / rate_hz, 1),
+        "overrun_abort_ms": cell.cfg.loop.overrun_abort_ms,
         "flights": flights[0],
     }
     res.update(_floor_result(floor, stats.missed_ratio))
     return res
+
+
+# Issue 14's targets, against the floor measured in the same minutes (absolute figures on
+# this VM are set by its own stalls): per phase, the loop misses at most 1.5x what the
+# empty cycle misses (at least 1.5 misses' worth when the floor misses none), its longest
+# run of misses is at most the floor's + 1 (and never needs to be below 3), and its
+# cycles start within 500 us at p99.
+LATENESS_P99_TARGET_US = 500.0
+MISSED_VS_FLOOR_TARGET = 1.5
+
+
+def targets(res: dict[str, Any], prefix: str = "") -> dict[str, bool]:
+    """Each target of one phase (keys of ``res`` with ``prefix``): met or not."""
+    floor_missed = res.get(f"{prefix}floor_missed_deadlines")
+    floor_run = res.get(f"{prefix}floor_max_consecutive_misses")
+    missed = res[f"{prefix}missed_deadlines"]
+    run = res[f"{prefix}max_consecutive_misses"]
+    return {
+        f"{prefix}missed_vs_floor_ok": floor_missed is not None
+        and missed <= MISSED_VS_FLOOR_TARGET * max(floor_missed, 1),
+        f"{prefix}max_consecutive_misses_ok": floor_run is not None
+        and run <= max(3, floor_run + 1),
+        f"{prefix}lateness_p99_ok": res[f"{prefix}lateness_us_p99"] <= LATENESS_P99_TARGET_US,
+    }
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -229,6 +261,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             burner.kill()
             burner.wait()
         out.update({f"loaded_{k}": v for k, v in loaded.items()})
+    met = targets(out)
+    if not args.no_load:
+        met.update(targets(out, "loaded_"))
+    out.update(met)
+    out["targets_met"] = all(met.values())
     if args.no_e2e:
         out["end_to_end_ms_p99"] = None
     else:

@@ -21,11 +21,46 @@ import gc
 import math
 import os
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
+
+class Window:
+    """The last ``size`` values (ns), in a preallocated array: appending allocates nothing,
+    and a percentile reads the array as it is (from a deque, copying 4096 values into an
+    array took 0.6 ms on the cycle's thread, twice per status)."""
+
+    __slots__ = ("_data", "_i", "_n")
+
+    def __init__(self, size: int = 4096) -> None:
+        if size < 1:
+            raise ValueError(f"window size {size} must be >= 1")
+        self._data = np.zeros(size, dtype=np.int64)
+        self._n = 0
+        self._i = 0
+
+    def append(self, value: int) -> None:
+        self._data[self._i] = value
+        self._i = (self._i + 1) % self._data.size
+        self._n = min(self._n + 1, self._data.size)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, k: int) -> int:
+        """``k``-th newest for negative ``k`` (-1: the newest), as a deque indexes."""
+        if not -self._n <= k < 0:
+            raise IndexError(k)
+        return int(self._data[(self._i + k) % self._data.size])
+
+    def values(self) -> np.ndarray:
+        """The values held, in no particular order (a view: copy before keeping it)."""
+        return self._data if self._n == self._data.size else self._data[: self._n]
+
+    def percentile(self, q: float) -> float:
+        return float(np.percentile(self.values(), q)) if self._n else 0.0
 
 
 @dataclass
@@ -38,16 +73,14 @@ class CycleStats:
     consecutive_misses: int = 0
     max_consecutive_misses: int = 0
     window: int = 4096
-    lateness_ns: deque[int] = field(default_factory=lambda: deque(maxlen=4096))
-    compute_ns: deque[int] = field(default_factory=lambda: deque(maxlen=4096))
+    lateness_ns: Window = field(default_factory=Window)
+    compute_ns: Window = field(default_factory=Window)
     lateness_max_ns: int = 0
     compute_max_ns: int = 0
 
     def percentile_us(self, which: str, q: float) -> float:
         data = self.lateness_ns if which == "lateness" else self.compute_ns
-        if not data:
-            return 0.0
-        return float(np.percentile(np.fromiter(data, dtype=float), q)) / 1e3
+        return data.percentile(q) / 1e3
 
     @property
     def missed_ratio(self) -> float:
@@ -124,8 +157,8 @@ class Periodic:
         self.stats = CycleStats(
             rate_hz=rate_hz,
             window=window,
-            lateness_ns=deque(maxlen=window),
-            compute_ns=deque(maxlen=window),
+            lateness_ns=Window(window),
+            compute_ns=Window(window),
         )
         self._stop = False
 

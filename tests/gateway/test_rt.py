@@ -100,3 +100,20 @@ def test_ages_of_no_target_or_a_stale_one_are_ignored() -> None:
 def test_a_margin_outside_the_period_is_refused() -> None:
     with pytest.raises(ValueError, match="margin"):
         PhaseLock(PERIOD, PERIOD)
+
+
+def test_the_timing_window_keeps_the_newest_values_and_their_percentiles():
+    from gateway.rt import Window
+
+    w = Window(4)
+    assert len(w) == 0 and w.percentile(99) == 0.0
+    for v in (10, 20, 30):
+        w.append(v)
+    assert len(w) == 3 and w[-1] == 30 and w[-3] == 10
+    for v in (40, 50):
+        w.append(v)
+    assert len(w) == 4 and w[-1] == 50 and w[-4] == 20
+    assert sorted(w.values().tolist()) == [20, 30, 40, 50]
+    assert w.percentile(100) == 50.0 and w.percentile(0) == 20.0
+    with pytest.raises(IndexError):
+        w[-5]
