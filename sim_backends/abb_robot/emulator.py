@@ -60,13 +60,17 @@ from hilmsg.errors import ConfigError, DecodeError
 from hilmsg.frames import Joints6, Quat, Vec3
 from hilmsg.lifecycle import LifecycleState
 from hilmsg.robot import MciState, MotorState, RapidState
+from sim_backends import rxstamp
 from sim_backends.abb_robot.audit import CommandAudit
 from sim_backends.abb_robot.faults import FaultConfig
 from sim_backends.abb_robot.model import JointLaw, MotionParams, PoseLaw, pad, ramp_factor
+from sim_backends.abb_robot.wire import JointCycleEncoder, RobotEncoder, SensorDecoder
 
 log = logging.getLogger("hilgw.emulate.robot")
 
 UINT32 = 2**32
+REST_SPEED = 1e-3  # rad/s or m/s: slower than this on every axis is at rest (observer)
+_ZERO7 = (0.0,) * 7
 Vector = tuple[float, ...]
 ForwardKinematics = Callable[[Joints6], tuple[Vec3, Quat]]
 
@@ -104,6 +108,11 @@ class RobotEmulatorConfig:
     # SCHED_FIFO priority of the controller thread (0: normal). A real controller is a
     # real-time system; the benchmark's instrument should not wait behind other processes.
     rt_priority: int = 0
+    # Read the sensor's datagrams at the controller's cycle (and before each send), each with
+    # its kernel receive time, instead of waking for every one: the same motion (a reference
+    # applies at its arrival + dead time, after the next cycle anyway), timeouts, reply
+    # statistics and bytes on the wire, half the wake-ups. The emulated cell sets it.
+    read_at_cycle: bool = False
     # Audit every received joint command against these limits (the driver's; None: off).
     audit_limits: JointLimits | None = None
     audit_guard_slack: float = 2.0
@@ -165,6 +174,13 @@ class EmulatorStatus:
     events: tuple[str, ...]
 
 
+# EmulatorStatus's scalars, in its field order (see _publish).
+_StatusRaw = tuple[
+    int, int, int, SessionState, MotorState, MciState, RapidState, bool, int,
+    int, int, int, int, int, int, int, int | None, int,
+]  # fmt: skip
+
+
 @dataclass(order=True)
 class _Send:
     at_ns: int
@@ -193,7 +209,12 @@ class EmulatedRobot:
         self.wall_clock = wall_clock
         self._codec = EgmCodec(linear_external=(True,) if cfg.has_track else ())
         self._sensor_codec = EgmCodec(linear_external=(True,) if cfg.has_track else ())
+        # The codec's bytes and datagrams, written and read without protobuf's objects.
+        self._encoder = RobotEncoder(self._codec)
+        self._sensor_decoder = SensorDecoder(self._sensor_codec)
+        self._cycle_encoder: JointCycleEncoder | None = None
         self._law: JointLaw | PoseLaw
+        self._joint_mode = cfg.mode == "joint"
         self._law = (
             JointLaw(cfg.motion, cfg.limits)
             if cfg.mode == "joint"
@@ -241,19 +262,27 @@ class EmulatedRobot:
         self._burst_left = 0
         self._awaiting = False
         self._last_send_ns = 0
+        self._last_read_ns = 0
         self._latency: deque[int] = deque(maxlen=cfg.latency_samples)
         self._counts = Counter[str]()
         self._seq_steps = Counter[int]()
         self._last_sensor_seqno: int | None = None
         self._first_sensor_seqno: int | None = None
         self._snapshot: JointState | None = None
-        self._status: EmulatorStatus | None = None
+        self._status_raw: _StatusRaw | None = None
+        # Called from the controller thread with (what, value) when the robot's motion or
+        # MCI state changes (the emulated cell's event log); must be quick and not block.
+        self.observer: Callable[[str, str], None] | None = None
+        self._observed: tuple[str, str] = ("", "")
         self.error: BaseException | None = None
         self.audit: CommandAudit | None = None
         if cfg.audit_limits is not None and cfg.mode == "joint":
             self.audit = CommandAudit(
                 cfg.audit_limits, cfg.period_s, cfg.audit_guard_slack, cfg.has_track
             )
+        if cfg.mode == "joint" and fk is None and self.audit is None:
+            # The datagram written straight from the state (the same bytes, see wire.py).
+            self._cycle_encoder = JointCycleEncoder(self._encoder, cfg.profile, cfg.has_track)
         self._publish()
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -272,6 +301,8 @@ class EmulatedRobot:
             sock.close()
             raise ConfigError(f"cannot bind UDP {cfg.bind_host}:{cfg.bind_port}: {exc}") from exc
         sock.setblocking(False)
+        if cfg.read_at_cycle:
+            rxstamp.enable(sock)
         self._sock = sock
         self._foreign_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._foreign_sock.bind((cfg.bind_host, 0))
@@ -346,9 +377,32 @@ class EmulatedRobot:
         return snap
 
     def status(self) -> EmulatorStatus:
-        st = self._status
-        assert st is not None
-        return st
+        raw = self._status_raw
+        assert raw is not None
+        (now, session, seqno, sess, motor, mci, rapid, conv, motion_index, sent, dropped,
+         sensor_rx, sensor_bad, sensor_dropped, replies, missed, first, overruns) = raw  # fmt: skip
+        return EmulatorStatus(
+            stamp_ns=now,
+            session=session,
+            seqno=seqno,
+            state=sess,
+            motor=motor,
+            mci=mci,
+            rapid=rapid,
+            convergence_met=conv,
+            motion_index=motion_index,
+            sent=sent,
+            dropped=dropped,
+            sensor_rx=sensor_rx,
+            sensor_bad=sensor_bad,
+            sensor_dropped=sensor_dropped,
+            replies=replies,
+            missed_replies=missed,
+            sensor_seq_steps=dict(self._seq_steps),
+            first_sensor_seqno=first,
+            overruns=overruns,
+            events=tuple(self._events),
+        )
 
     @property
     def faults(self) -> FaultConfig:
@@ -429,10 +483,17 @@ class EmulatedRobot:
                 log.warning("emulated robot: SCHED_FIFO unavailable (%s); normal scheduling", exc)
         period_ns = int(self.config.period_s * 1e9)
         next_ns = self.clock()
+        # read_at_cycle: the sensor's datagrams are read before each cycle and each send
+        # (so a reply counts against the datagram it answered, as when woken for it).
+        at_cycle = self.config.read_at_cycle
+        watch: list[socket.socket] = [] if at_cycle else [sock]
+        self._last_read_ns = next_ns
         try:
             while not self._stop.is_set():
                 now = self.clock()
                 if now >= next_ns:
+                    if at_cycle:
+                        self._receive_stamped(sock)
                     missed = (now - next_ns) // period_ns  # the host stalled: slots missed
                     if missed:
                         self._counts["overruns"] += missed
@@ -440,11 +501,13 @@ class EmulatedRobot:
                     next_ns += (missed + 1) * period_ns
                 now = self.clock()
                 while self._sends and self._sends[0].at_ns <= now:
+                    if at_cycle:
+                        self._receive_stamped(sock)
                     self._transmit(heapq.heappop(self._sends))
                     now = self.clock()
                 wake = next_ns if not self._sends else min(next_ns, self._sends[0].at_ns)
                 timeout = max(0.0, (wake - now) * 1e-9)
-                readable, _, _ = select.select([sock], [], [], timeout)
+                readable, _, _ = select.select(watch, [], [], timeout)
                 if readable:
                     self._receive(sock)
         except BaseException as exc:
@@ -452,7 +515,6 @@ class EmulatedRobot:
             log.exception("emulated robot thread died")
 
     def _receive(self, sock: socket.socket) -> None:
-        f = self._faults
         while True:
             try:
                 data, _addr = sock.recvfrom(65536)
@@ -460,30 +522,42 @@ class EmulatedRobot:
                 return
             except OSError:  # ICMP port unreachable from a sensor that is not there
                 return
-            rx_ns = self.clock()
-            self._counts["sensor_rx"] += 1
-            if self._awaiting:
-                self._awaiting = False
-                self._latency.append(rx_ns - self._last_send_ns)
-                self._counts["replies"] += 1
-            if f.sensor_loss and self._rng.random() < f.sensor_loss:
-                self._counts["sensor_dropped"] += 1
-                continue
-            try:
-                dg = self._sensor_codec.decode_sensor(data)
-            except DecodeError:
-                self._counts["sensor_bad"] += 1
-                continue
-            self._note_sensor_seqno(dg.seqno)
-            if self.audit is not None:
-                self.audit.add(dg, rx_ns)
-            apply_ns = rx_ns + int(self.config.motion.dead_time_s * 1e9)
-            if f.jitter_in_s:
-                apply_ns += int(self._rng.uniform(0.0, f.jitter_in_s) * 1e9)
-            ref = self._reference(dg)
-            if ref is not None:
-                self._last_sensor_ns = rx_ns
-                self._pending.append((apply_ns, *ref))
+            self._on_sensor(data, self.clock())
+
+    def _receive_stamped(self, sock: socket.socket) -> None:
+        """``read_at_cycle``: every sensor datagram waiting, each at its kernel receive time."""
+        since, self._last_read_ns = self._last_read_ns, self.clock()
+        while True:
+            got = rxstamp.recv_stamped(sock, 65536, self.clock, since)
+            if got is None:
+                return
+            self._on_sensor(got[0], got[2])
+
+    def _on_sensor(self, data: bytes, rx_ns: int) -> None:
+        f = self._faults
+        self._counts["sensor_rx"] += 1
+        if self._awaiting:
+            self._awaiting = False
+            self._latency.append(rx_ns - self._last_send_ns)
+            self._counts["replies"] += 1
+        if f.sensor_loss and self._rng.random() < f.sensor_loss:
+            self._counts["sensor_dropped"] += 1
+            return
+        try:
+            dg = self._sensor_decoder.decode(data)
+        except DecodeError:
+            self._counts["sensor_bad"] += 1
+            return
+        self._note_sensor_seqno(dg.seqno)
+        if self.audit is not None:
+            self.audit.add(dg, rx_ns)
+        apply_ns = rx_ns + int(self.config.motion.dead_time_s * 1e9)
+        if f.jitter_in_s:
+            apply_ns += int(self._rng.uniform(0.0, f.jitter_in_s) * 1e9)
+        ref = self._reference(dg)
+        if ref is not None:
+            self._last_sensor_ns = rx_ns
+            self._pending.append((apply_ns, *ref))
 
     def _note_sensor_seqno(self, seqno: int) -> None:
         if self._first_sensor_seqno is None:
@@ -543,7 +617,15 @@ class EmulatedRobot:
                 running = False
         if running:
             ramp = ramp_factor((now - self._motion_t0) * 1e-9, p.ramp_in_s)
-            for _ in range(steps):
+            # Standing on its reference (no speed, none asked for), the joint law's step
+            # returns its input: skip it.
+            still = (
+                self._joint_mode
+                and self._x == self._ref
+                and self._v == _ZERO7
+                and self._v_ref == _ZERO7
+            )
+            for _ in range(0 if still else steps):
                 self._x, self._v = self._law.step(
                     self._x, self._v, self._ref, self._v_ref, ramp, dt
                 )
@@ -573,6 +655,8 @@ class EmulatedRobot:
         elif self._sess is not SessionState.DISCONNECTED:
             self._seqno = (self._seqno + 1) % UINT32  # silent, the counter still runs
         self._publish(now)
+        if self.observer is not None:
+            self._observe(self._snapshot)  # type: ignore[arg-type]  # set by _publish
 
     def _do_start_rapid(self, now: int) -> None:
         self._session += 1
@@ -690,7 +774,30 @@ class EmulatedRobot:
     def _emit(self, now: int) -> None:
         f = self._faults
         rng = self._rng
-        data = self._codec.encode_robot(self._datagram(now), self.config.profile)
+        data = None
+        fast = self._cycle_encoder
+        if fast is not None and not f.oversize:
+            v = self._v
+            speed = (
+                0.0
+                if v == _ZERO7
+                else max(abs(a) / m for a, m in zip(v, self._law.speed_cap, strict=True))
+            )
+            data = fast.encode(
+                self._seqno,
+                (now - self._t0_ns) // 1_000_000,
+                self._x,
+                self._ref,
+                self.wall_clock(),
+                self._motor,
+                self._mci,
+                self._rapid,
+                self._conv_met,
+                round(100.0 * min(1.0, speed), 3),
+                self._motion_index,
+            )
+        if data is None:
+            data = self._encoder.encode(self._datagram(now), self.config.profile)
         self._seqno = (self._seqno + 1) % UINT32
         data = self._mangle(data)
         # Extra datagrams of the cycle: random bytes, a copy from a foreign socket.
@@ -809,28 +916,46 @@ class EmulatedRobot:
             snap = JointState(now, j, x[7], (0.0,) * 6, v[6], j, ref[7], p_m, quat)
         self._snapshot = snap
         c = self._counts
-        self._status = EmulatorStatus(
-            stamp_ns=now,
-            session=self._session,
-            seqno=self._seqno,
-            state=self._sess,
-            motor=self._motor,
-            mci=self._mci,
-            rapid=self._rapid,
-            convergence_met=self._conv_met,
-            motion_index=self._motion_index,
-            sent=c["sent"],
-            dropped=c["dropped"],
-            sensor_rx=c["sensor_rx"],
-            sensor_bad=c["sensor_bad"],
-            sensor_dropped=c["sensor_dropped"],
-            replies=c["replies"],
-            missed_replies=c["missed"],
-            sensor_seq_steps=dict(self._seq_steps),
-            first_sensor_seqno=self._first_sensor_seqno,
-            overruns=c["overruns"],
-            events=tuple(self._events),
+        # The status's scalars as of this cycle; the EmulatorStatus itself (and its copies of
+        # the seqno-step counts and the event log) is built only when someone asks for it.
+        self._status_raw = (
+            now,
+            self._session,
+            self._seqno,
+            self._sess,
+            self._motor,
+            self._mci,
+            self._rapid,
+            self._conv_met,
+            self._motion_index,
+            c["sent"],
+            c["dropped"],
+            c["sensor_rx"],
+            c["sensor_bad"],
+            c["sensor_dropped"],
+            c["replies"],
+            c["missed"],
+            self._first_sensor_seqno,
+            c["overruns"],
         )
+
+    def _observe(self, snap: JointState) -> None:
+        """Tell the observer what changed: ``robot`` moving / at_rest, ``robot mci``."""
+        obs = self.observer
+        if obs is None:
+            return
+        speed = max(*(abs(v) for v in snap.qd_rad_s), abs(snap.track_speed_mps))
+        now = ("at_rest" if speed < REST_SPEED else "moving", self._mci.name)
+        last = self._observed
+        if now == last:
+            return
+        self._observed = now
+        try:
+            for what, value, before in zip(("robot", "robot mci"), now, last, strict=True):
+                if value != before:
+                    obs(what, value)
+        except Exception:  # an observer's bug must not stop the controller
+            log.exception("emulated robot: observer failed")
 
 
 def _quat_from_euler_zyx(e: Vec3) -> Quat:

@@ -39,8 +39,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("hilgw.emulate.cell")
 
-REST_SPEED = 1e-3  # rad/s or m/s: slower than this on every axis / leg is at rest
-MONITOR_PERIOD_S = 0.02
 LINGER_S = 10.0
 
 
@@ -71,48 +69,44 @@ def _priority(text: str) -> int:
 
 
 class DeviceMonitor:
-    """Logs the emulated devices' state changes (see the module doc); knows when all rest."""
+    """Logs the emulated devices' state changes (see the module doc); knows when all rest.
+
+    Event-driven: the robot's and the platform's controller threads report a change the
+    cycle it happens (their ``observer``), so nothing polls them. Attach before the cell
+    starts: each device reports its initial state on its first cycle.
+    """
 
     def __init__(self, cell: EmulatedCell) -> None:
         self.cell = cell
         self._last: dict[str, str] = {}
+        self._lock = threading.Lock()
         self.at_rest = threading.Event()
 
-    def sample(self) -> None:
-        js = self.cell.robot.joints()
-        robot_speed = max(*(abs(v) for v in js.qd_rad_s), abs(js.track_speed_mps))
-        mci = self.cell.robot.status().mci.name
-        plat = self.cell.stewart.truth()
-        leg_speed = max(abs(v) for v in plat.speeds_mps)
-        now = {
-            "robot": "at_rest" if robot_speed < REST_SPEED else "moving",
-            "robot mci": mci,
-            "stewart": plat.state.name,
-            "stewart legs": "at_rest" if leg_speed < REST_SPEED else "moving",
-        }
+    def attach(self) -> None:
+        self.cell.robot.observer = self.update
+        self.cell.stewart.observer = self.update
+
+    def update(self, what: str, value: str) -> None:
+        """``what`` (robot, robot mci, stewart, stewart legs) is now ``value``."""
         t_unix = time.time()
-        for what, value in now.items():
-            if self._last.get(what) != value:
-                log.info("emulated cell: t_unix=%.3f %s %s", t_unix, what, value)
-        self._last = now
-        # At rest for good: the robot's motion has ended (a stream that stopped keeps
-        # it RUNNING until its CommTimeout) and the platform is not following.
-        if (
-            now["robot"] == "at_rest"
-            and mci != "RUNNING"
-            and now["stewart legs"] == "at_rest"
-            and plat.state.name not in ("ENGAGING", "ENGAGED")
-        ):
+        with self._lock:
+            if self._last.get(what) == value:
+                return
+            self._last[what] = value
+            log.info("emulated cell: t_unix=%.3f %s %s", t_unix, what, value)
+            now = self._last
+            # At rest for good: the robot's motion has ended (a stream that stopped keeps
+            # it RUNNING until its CommTimeout) and the platform is not following.
+            resting = (
+                now.get("robot") == "at_rest"
+                and now.get("robot mci") not in (None, "RUNNING")
+                and now.get("stewart legs") == "at_rest"
+                and now.get("stewart") not in (None, "ENGAGING", "ENGAGED")
+            )
+        if resting:
             self.at_rest.set()
         else:
             self.at_rest.clear()
-
-    def run(self, stop: threading.Event) -> None:
-        while not stop.wait(MONITOR_PERIOD_S):
-            try:
-                self.sample()
-            except Exception:  # the monitor must never take the cell down
-                log.exception("device monitor")
 
 
 def _realtime(priority: int) -> str:
@@ -150,11 +144,9 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    cell.start()
     monitor = DeviceMonitor(cell)
-    monitor_stop = threading.Event()
-    thread = threading.Thread(target=monitor.run, args=(monitor_stop,), name="monitor")
-    thread.start()
+    monitor.attach()
+    cell.start()
     try:
         wait(stop, args.duration)
         log.info(
@@ -170,7 +162,5 @@ def run(args: argparse.Namespace) -> int:
             else:
                 log.warning("the devices did not come to rest within %.0f s: stopping", LINGER_S)
     finally:
-        monitor_stop.set()
-        thread.join(1.0)
         cell.stop()
     return 0

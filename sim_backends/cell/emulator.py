@@ -5,8 +5,9 @@
 robot's newest joint state (position, speed; acceleration by a filtered
 difference of the speeds) and the emulated platform's actuator lengths:
 
-* head pose, velocity, acceleration and body rates: Pinocchio forward
-  kinematics of the cell's robot model (``X_CH = X_CR·X_RH(q)``),
+* head pose, velocity, acceleration and body rates: forward kinematics of the
+  cell's robot model (``X_CH = X_CR·X_RH(q)``), the chain read from its Pinocchio
+  model and evaluated compiled (:mod:`sim_backends.cell.kinematics`);
 * deck pose: ``X_CD = X_CP·X_PD`` from the platform's forward kinematics.
 
 Everything is expressed in the cell frame C (z up): the flight controller's
@@ -19,21 +20,20 @@ import logging
 import math
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
-import pinocchio as pin
 
 from controller.robot.model import RobotModel
+from hilmsg.frames import Quat, Vec3
 from sim_backends.abb_robot.emulator import EmulatedRobot, JointState, RobotEmulatorConfig
+from sim_backends.cell import kinematics
+from sim_backends.cell.kinematics import HeadChain, deck_pose
 from sim_backends.flight_controller.emulator import FcEmulatorConfig, FlightControllerEmulator
 from sim_backends.flight_controller.truth import TruthState
 from sim_backends.stewart.emulator import EmulatorConfig, PlatformTruth, StewartEmulator
 
 log = logging.getLogger("hilgw.emulate.cell")
-
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-_LOCAL = pin.ReferenceFrame.LOCAL
 
 
 def quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
@@ -61,7 +61,11 @@ def quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
 
 
 class RobotHeadTruth:
-    """The sensor head and the deck as the emulated devices physically are (cell frame)."""
+    """The sensor head and the deck as the emulated devices physically are (cell frame).
+
+    The kinematics run compiled (:mod:`sim_backends.cell.kinematics`, checked against
+    Pinocchio), and the deck's pose is recomputed only when the platform has moved.
+    """
 
     def __init__(
         self,
@@ -72,14 +76,17 @@ class RobotHeadTruth:
         accel_filter_s: float = 0.01,
         origin_ns: Callable[[], int] | None = None,
     ) -> None:
-        self.robot = robot  # owned: its Pinocchio data is this object's scratch space
+        self.robot = robot
         self.X_CR = np.asarray(robot.config.X_CR)
-        self.X_CP = np.asarray(X_CP)
+        self.X_CP = np.ascontiguousarray(X_CP, dtype=np.float64)
         self._joints = joints
         self._platform = platform
         self._tau = accel_filter_s
         self._last: JointState | None = None
-        self._qdd = np.zeros(robot.nq)
+        self._chain = HeadChain(robot.model, robot.head_id, self.X_CR)
+        self._has_track = robot.config.track is not None
+        self._deck_out = np.zeros(7)
+        self._deck: tuple[tuple[float, ...], tuple[Vec3, Quat]] | None = None
         self._lock = threading.Lock()
         # The sampler's time origin on the robot's clock: with it, the truth at a sample's
         # instant extrapolates the newest joint state (speed, acceleration) to that instant
@@ -88,54 +95,73 @@ class RobotHeadTruth:
         self._origin_ns = origin_ns
         self.max_extrapolation_s = 0.012
 
-    def _model_coords(self, js: JointState) -> tuple[np.ndarray, np.ndarray]:
-        r = self.robot
-        return r.join(js.q_rad, js.track_m), r.join(js.qd_rad_s, js.track_speed_mps)
+    @property
+    def _qdd(self) -> np.ndarray:
+        """The filtered joint accelerations (model coordinates)."""
+        return self._chain.state[2, : self._chain.nq].copy()
+
+    def _model_coords(self, js: JointState) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        if self._has_track:
+            return (js.track_m, *js.q_rad), (js.track_speed_mps, *js.qd_rad_s)
+        return tuple(js.q_rad), tuple(js.qd_rad_s)
 
     def sample(self, t_s: float) -> TruthState:
+        return self._sample(t_s, deck=True)
+
+    def sample_head(self, t_s: float) -> TruthState:
+        """:meth:`sample` for a sensor that does not look at the deck (IMU, GPS, baro,
+        attitude): the deck's pose is the one last computed, not solved again."""
+        return self._sample(t_s, deck=self._deck is None)
+
+    def _sample(self, t_s: float, deck: bool) -> TruthState:
         with self._lock:
             js = self._joints()
+            chain = self._chain
+            st = chain.state
+            n = chain.nq
             q, qd = self._model_coords(js)
+            st[0, :n] = q
+            st[1, :n] = qd
             last = self._last
+            dt = 0.0
             if last is not None and js.stamp_ns > last.stamp_ns:
                 dt = (js.stamp_ns - last.stamp_ns) * 1e-9
-                _, qd_prev = self._model_coords(last)
-                raw = (qd - qd_prev) / dt
-                k = dt / (self._tau + dt)
-                self._qdd += k * (raw - self._qdd)
-            if last is None or js.stamp_ns != last.stamp_ns:
+            new = last is None or js.stamp_ns != last.stamp_ns
+            if new:
                 self._last = js
+            h = 0.0
             if self._origin_ns is not None:
                 ahead = (self._origin_ns() + round(t_s * 1e9) - js.stamp_ns) * 1e-9
                 h = min(max(ahead, 0.0), self.max_extrapolation_s)
-                if h > 0.0:
-                    q = q + qd * h + 0.5 * self._qdd * h * h
-                    qd = qd + self._qdd * h
-            m, d, fid = self.robot.model, self.robot.data, self.robot.head_id
-            pin.forwardKinematics(m, d, q, qd, self._qdd)
-            M = pin.updateFramePlacement(m, d, fid)
-            v = pin.getFrameVelocity(m, d, fid, _LWA)
-            a = pin.getFrameClassicalAcceleration(m, d, fid, _LWA)
-            w_local = pin.getFrameVelocity(m, d, fid, _LOCAL).angular
-            R_CR = self.X_CR[:3, :3]
-            X_CH = self.X_CR @ np.asarray(M.homogeneous)
-            p_C = X_CH[:3, 3]
-            v_C = R_CR @ np.asarray(v.linear)
-            a_C = R_CR @ np.asarray(a.linear)
-            plat = self._platform()
-            X_PD = np.eye(4)
-            X_PD[:3, :3] = np.array(plat.R_PD)
-            X_PD[:3, 3] = plat.p_PD_m
-            X_CD = self.X_CP @ X_PD
+            params = st[4]
+            params[0] = dt
+            params[1] = dt / (self._tau + dt) if dt > 0.0 else 0.0
+            params[2] = h
+            params[3] = 1.0 if new else 0.0
+            v = chain.evaluate().tolist()
+            p_WD, q_WD = self._deck_pose() if deck or self._deck is None else self._deck[1]
             return TruthState(
-                p_WH_m=(float(p_C[0]), float(p_C[1]), float(p_C[2])),
-                v_WH_mps=(float(v_C[0]), float(v_C[1]), float(v_C[2])),
-                a_WH_mps2=(float(a_C[0]), float(a_C[1]), float(a_C[2])),
-                q_WH=quat_from_matrix(X_CH[:3, :3]),
-                omega_H_rad_s=(float(w_local[0]), float(w_local[1]), float(w_local[2])),
-                p_WD_m=(float(X_CD[0, 3]), float(X_CD[1, 3]), float(X_CD[2, 3])),
-                q_WD=quat_from_matrix(X_CD[:3, :3]),
+                p_WH_m=(v[0], v[1], v[2]),
+                v_WH_mps=(v[3], v[4], v[5]),
+                a_WH_mps2=(v[6], v[7], v[8]),
+                q_WH=(v[9], v[10], v[11], v[12]),
+                omega_H_rad_s=(v[13], v[14], v[15]),
+                p_WD_m=p_WD,
+                q_WD=q_WD,
             )
+
+    def _deck_pose(self) -> tuple[Vec3, Quat]:
+        plat = self._platform()
+        key = (*plat.p_PD_m, *plat.R_PD[0], *plat.R_PD[1], *plat.R_PD[2])
+        cached = self._deck
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        out = self._deck_out
+        deck_pose(self.X_CP, np.array(plat.p_PD_m), np.array(plat.R_PD), out)
+        v = out.tolist()
+        pose = ((v[0], v[1], v[2]), (v[3], v[4], v[5], v[6]))
+        self._deck = (key, pose)
+        return pose
 
 
 @dataclass(frozen=True)
@@ -151,9 +177,13 @@ class EmulatedCell:
     the flight controller; stops in the reverse order. Lifecycle as every device."""
 
     def __init__(self, config: CellEmulatorConfig, robot_model: RobotModel) -> None:
+        kinematics.warm_up()  # compiled (or loaded) before any device thread runs
         self.config = config
-        self.stewart = StewartEmulator(config.stewart)
-        self.robot = EmulatedRobot(config.robot)
+        # Each controller reads its input at its own cycle, with the kernel's receive stamps
+        # (``read_at_cycle``): the same behaviour as waking for every datagram, at half the
+        # wake-ups (three devices on one host of two cores, rehearsing a lab of their own).
+        self.stewart = StewartEmulator(replace(config.stewart, read_at_cycle=True))
+        self.robot = EmulatedRobot(replace(config.robot, read_at_cycle=True))
         self.truth = RobotHeadTruth(
             robot_model,
             config.X_CP,

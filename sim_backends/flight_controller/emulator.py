@@ -59,11 +59,12 @@ from drivers.mavlink.convert import (
     q_NB_frd_from_q_WB,
     yaw_enu_from_heading_ned,
 )
-from drivers.mavlink.framing import Framer, pack
+from drivers.mavlink.framing import Framer
 from drivers.mavlink.transport import UdpLink, parse_connection
 from drivers.mavlink.wire import MAVLinkMessage, mavlink, new_mav
 from hilmsg.errors import ConfigError, NotReady
 from hilmsg.lifecycle import LifecycleState
+from sim_backends.flight_controller.fastpack import pack
 from sim_backends.flight_controller.models import (
     BaroModel,
     BaroParams,
@@ -192,7 +193,7 @@ class FcCore:
         self.reboots = 0
         self.timesync_answered = 0
         self.commands: list[tuple[int, float, float]] = []
-        self._truth_cache: tuple[int, TruthState] | None = None
+        self._truth_cache: tuple[int, TruthState, bool] | None = None
 
     # --- clocks --------------------------------------------------------------------------------
     def boot_ns(self, t_ns: int) -> int:
@@ -207,12 +208,16 @@ class FcCore:
     def _time_boot_ms(self, t_ns: int) -> int:
         return max(1, self.boot_ns(t_ns) // 1_000_000) % (2**32)
 
-    def _truth(self, t_ns: int) -> TruthState:
+    def _truth(self, t_ns: int, deck: bool = True) -> TruthState:
+        """The truth at ``t_ns``, one sample per instant for every stream. ``deck=False``: a
+        stream that does not look at the deck; a source with ``sample_head`` (the emulated
+        cell's) may then leave the deck's pose as it last computed it."""
         c = self._truth_cache
-        if c is not None and c[0] == t_ns:
+        if c is not None and c[0] == t_ns and (c[2] or not deck):
             return c[1]
-        s = self.truth.sample(t_ns * 1e-9)
-        self._truth_cache = (t_ns, s)
+        head = None if deck else getattr(self.truth, "sample_head", None)
+        s = self.truth.sample(t_ns * 1e-9) if head is None else head(t_ns * 1e-9)
+        self._truth_cache = (t_ns, s, head is None)
         return s
 
     # --- faults --------------------------------------------------------------------------------
@@ -260,12 +265,15 @@ class FcCore:
         """Frames due at or before ``t_ns`` (emulator time since start), in sending order."""
         out: list[tuple[int, int, bytes]] = []
         backlog = round(self.config.max_backlog_s * 1e9)
+        next_ns = self._next_ns
         for stream in STREAMS:
+            nxt = next_ns[stream]
+            if nxt > t_ns:
+                continue  # nothing due (what the rest would conclude, at no cost)
             hz = self.rates[stream]
             if hz <= 0.0:
                 continue
             period = round(1e9 / hz)
-            nxt = self._next_ns[stream]
             if not self.enabled[stream]:
                 # Silenced: keep the schedule running so re-enabling resumes on the grid.
                 while nxt <= t_ns:
@@ -287,6 +295,8 @@ class FcCore:
             send_ns, order, frame, _source = heapq.heappop(self._delayed)
             out.append((send_ns, order, frame))
         out.sort()
+        if not (self.crc_error_p > 0.0 or self.garbage_p > 0.0):
+            return [f for _, _, f in out]  # _corrupt would return each unchanged
         return [self._corrupt(f) for _, _, f in out]
 
     def _corrupt(self, frame: bytes) -> bytes:
@@ -332,7 +342,7 @@ class FcCore:
                     ),
                 ),
             ]
-        truth = self._truth(t_ns)
+        truth = self._truth(t_ns, deck=stream == "camera")
         msg: MAVLinkMessage
         if stream == "imu":
             accel, gyro = self.imu.sample(truth, self._dt_s(stream, t_ns))

@@ -31,6 +31,7 @@ import math
 import random
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -52,7 +53,16 @@ from hilmsg.errors import ConfigError, DecodeError
 from hilmsg.frames import Joints6
 from hilmsg.stats import PeriodStats, SequenceTracker
 from hilmsg.stewart import StewartCommand, StewartFault, StewartState
-from sim_backends.stewart.actuator import ActuatorParams, LegState, step_legs
+from sim_backends.stewart.actuator import (
+    BUF_END,
+    BUF_LENGTHS,
+    BUF_SETPOINTS,
+    BUF_SPEEDS,
+    ActuatorParams,
+    LegState,
+    advance_legs,
+    step_legs,
+)
 
 _FOLLOWING = (StewartState.ENGAGING, StewartState.ENGAGED)
 
@@ -124,6 +134,7 @@ class StewartControllerCore:
     def __init__(
         self, params: ControllerParams | None = None, codec: ControllerCodec | None = None
     ) -> None:
+        _warm_up()
         self.p = params or ControllerParams()
         self.codec: ControllerCodec = codec or HspCodec()
         self.act = self.p.act
@@ -150,6 +161,8 @@ class StewartControllerCore:
         limits = StreamLimits.of(self.p.geometry, self.p.audit_period_s or 1.0, tol_m=1e-8)
         self.audit = StreamAudit(limits)
         self._audit_motion = self.p.audit_period_s is not None
+        self._settled: tuple[ControllerParams, ActuatorParams, tuple[object, ...]] | None = None
+        self._kernel_params: tuple[ControllerParams, ActuatorParams, Any, Any] | None = None
 
     # ------------------------------------------------------------------ inputs
     def on_datagram(self, data: bytes, rx_ns: int) -> CommandFrame | None:
@@ -273,12 +286,80 @@ class StewartControllerCore:
         if n <= 0:
             return
         cap = round(10.0 / dt)  # a stalled host: integrate at most 10 s, drop the rest
-        for _ in range(min(n, cap)):
-            self._physics_step(dt)
+        self._physics(min(n, cap))
         self._t_ns = now_ns if n > cap else self._t_ns + n * step_ns
         self._watchdog(now_ns)
 
+    def _physics(self, steps: int) -> None:
+        """``steps`` × :meth:`_physics_step`, compiled (:func:`advance_legs`, the same
+        arithmetic). A platform that has settled (a step changed nothing: at rest on its
+        setpoints, parked, held) is not integrated again until something it depends on
+        changes: a command, a state, a fault, the parameters or the legs themselves."""
+        legs = self.legs
+        settled = self._settled
+        if (
+            settled is not None
+            and settled[0] is self.p
+            and settled[1] is self.act
+            and settled[2] == self._physics_key()
+        ):
+            return
+        params = self._kernel_params
+        if params is None or params[0] is not self.p or params[1] is not self.act:
+            a, p = self.act, self.p
+            fp = np.array(
+                [
+                    p.physics_dt_s,
+                    a.speed_max_mps,
+                    a.accel_max_mps2,
+                    a.lag_s,
+                    a.end_min_m,
+                    a.end_max_m,
+                    p.park_speed_mps,
+                    p.park_accel_mps2,
+                    p.rest_speed_mps,
+                    p.tracking_tol_m,
+                ]
+            )
+            params = self._kernel_params = (p, a, fp, np.array(p.park, dtype=np.float64))
+        buf = np.array(
+            [*legs.lengths_m, *legs.speeds_mps, *legs.at_end_stop, *self.setpoints],
+            dtype=np.float64,
+        )
+        ip = np.array(
+            [
+                int(self.state),
+                int(self.braking),
+                -1 if self.stuck_leg is None else self.stuck_leg,
+                *_STATE_CODES,
+            ],
+            dtype=np.int64,
+        )
+        done = advance_legs(steps, buf, params[3], params[2], ip)
+        v = buf.tolist()
+        legs.lengths_m[:] = v[BUF_LENGTHS : BUF_LENGTHS + 6]
+        legs.speeds_mps[:] = v[BUF_SPEEDS : BUF_SPEEDS + 6]
+        legs.at_end_stop[:] = [x != 0.0 for x in v[BUF_END : BUF_END + 6]]
+        self.setpoints = v[BUF_SETPOINTS : BUF_SETPOINTS + 6]
+        self.state = StewartState(int(ip[0]))
+        self.braking = bool(ip[1])
+        # A fixed point: remember where, so that the next call is free.
+        self._settled = (self.p, self.act, self._physics_key()) if done < 0 else None
+
+    def _physics_key(self) -> tuple[object, ...]:
+        legs = self.legs
+        return (
+            self.state,
+            self.braking,
+            self.stuck_leg,
+            tuple(self.setpoints),
+            tuple(legs.lengths_m),
+            tuple(legs.speeds_mps),
+            tuple(legs.at_end_stop),
+        )
+
     def _physics_step(self, dt: float) -> None:
+        """One physics step in Python: the reference :func:`advance_legs` is tested against."""
         parking = self.state == StewartState.PARKING
         if parking:
             self.setpoints = list(self.p.park)
@@ -353,4 +434,22 @@ class StewartControllerCore:
 
 
 _PARKING = StewartState.PARKING
+_warm = False
+
+
+def _warm_up() -> None:
+    """Load (or compile) the physics kernel once per process, before a thread needs it."""
+    global _warm
+    if not _warm:
+        buf = np.array([1.5] * 12 + [0.0] * 6 + [1.5] * 6)
+        advance_legs(1, buf, buf[:6].copy(), np.full(10, 1.0), np.zeros(7, dtype=np.int64))
+        _warm = True
+
+
+_STATE_CODES = (
+    int(StewartState.PARKING),
+    int(StewartState.PARKED),
+    int(StewartState.ENGAGING),
+    int(StewartState.ENGAGED),
+)
 _LEG_BITS = sum(StewartFault.leg(i) for i in range(6))

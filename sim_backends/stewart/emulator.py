@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import contextlib
 import heapq
+import logging
+import math
 import random
 import select
 import socket
@@ -35,16 +37,18 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
-import numpy as np
-
-from controller.stewart_kinematics import forward_kinematics, rpy_from_rotation
 from hilmsg.errors import ConfigError
 from hilmsg.frames import Joints6, Vec3
 from hilmsg.lifecycle import LifecycleState
 from hilmsg.stewart import StewartState
+from sim_backends import rxstamp
+from sim_backends.stewart import fk as _fk
 from sim_backends.stewart.controller import ControllerParams, StewartControllerCore
+from sim_backends.stewart.fk import PlatformFk
 
 Address = tuple[str, int]
+REST_SPEED = 1e-3  # m/s: every leg slower than this is at rest (observer)
+log = logging.getLogger("hilgw.emulate.stewart")
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,12 @@ class EmulatorConfig:
     feedback_rate_hz: float = 250.0
     controller: ControllerParams = field(default_factory=ControllerParams)
     faults: LinkFaults = field(default_factory=LinkFaults)
+    # Read the commands once per feedback slot (and whenever the truth is asked for), each
+    # with its kernel receive time, instead of waking for every datagram: the same
+    # physics, feedback and statistics (every command takes effect at its arrival), half
+    # the wake-ups. The emulated cell sets it; the benchmark's emulator (which measures the
+    # moment ``recvfrom`` returns) keeps waking.
+    read_at_cycle: bool = False
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.feedback_rate_hz <= 2000.0:
@@ -144,9 +154,18 @@ class StewartEmulator:
         self._allowed: Address | None = None
         self._delayed_rx: list[tuple[int, int, bytes, Address]] = []
         self._delayed_tx: list[tuple[int, int, bytes]] = []
+        self._last_read_ns = 0
         self._n = 0
-        self._fk_seed: tuple[np.ndarray, np.ndarray] | None = None
+        _fk.warm_up()
+        self._fk = PlatformFk(self.config.controller.geometry)
+        self._fk_seeded = False
+        self._fk_cache: tuple[tuple[float, ...], Vec3, tuple[Vec3, Vec3, Vec3], Vec3, bool] | None
+        self._fk_cache = None
         self.error: BaseException | None = None
+        # Called from the controller thread with (what, value) when the platform's state or
+        # its legs' motion change (the emulated cell's event log); must be quick.
+        self.observer: Callable[[str, str], None] | None = None
+        self._observed: tuple[str, str] = ("", "")
         self._c = {
             "foreign": 0,
             "drop_cmd": 0,
@@ -177,7 +196,10 @@ class StewartEmulator:
             sock.close()
             raise ConfigError(f"cannot bind {self.config.host}:{self.config.port}: {exc}") from exc
         sock.setblocking(False)
+        if self.config.read_at_cycle:
+            rxstamp.enable(sock)
         self._sock = sock
+        self._last_read_ns = self._clock()
         self._state = LifecycleState.INACTIVE
 
     def activate(self) -> None:
@@ -245,7 +267,9 @@ class StewartEmulator:
 
     def measured_lengths(self) -> Joints6:
         with self._lock:
-            self.core.advance(self._clock())
+            now = self._clock()
+            self._catch_up(now)
+            self.core.advance(now)
             return self.core.measured_lengths()
 
     def platform_state(self) -> StewartState:
@@ -253,37 +277,42 @@ class StewartEmulator:
             return self.core.state
 
     def truth(self) -> PlatformTruth:
-        """Lengths, speeds and the deck pose solved from them (warm-started FK)."""
+        """Lengths, speeds and the deck pose solved from them (warm-started FK).
+
+        The pose is solved again only when the lengths have changed since the last call
+        (a platform at rest, or between two physics steps, is not re-solved: the warm-
+        started solve would return the same pose)."""
         with self._lock:
             now = self._clock()
+            self._catch_up(now)
             self.core.advance(now)
             legs = self.core.legs
             lengths = tuple(legs.lengths_m)
             speeds = tuple(legs.speeds_mps)
             state, faults = self.core.state, self.core.faults
-            seed = self._fk_seed
-        g = self.config.controller.geometry
-        fk = forward_kinematics(g, lengths, *(seed if seed else (None, None)))
-        if not fk.converged:
-            fk = forward_kinematics(g, lengths)
-        with self._lock:
-            self._fk_seed = (fk.p_PD, fk.R_PD) if fk.converged else None
-        p = tuple(float(x) for x in fk.p_PD)
-        R = tuple(tuple(float(x) for x in row) for row in fk.R_PD)
+            cached = self._fk_cache
+            if cached is None or cached[0] != lengths:
+                fk = self._fk
+                converged, _residual = fk.solve(lengths, seeded=self._fk_seeded)
+                if not converged and self._fk_seeded:
+                    converged, _residual = fk.solve(lengths, seeded=False)
+                self._fk_seeded = converged
+                v = fk.pose.tolist()
+                R = ((v[3], v[4], v[5]), (v[6], v[7], v[8]), (v[9], v[10], v[11]))
+                pitch = math.asin(max(-1.0, min(1.0, -v[9])))
+                rpy = (math.atan2(v[10], v[11]), pitch, math.atan2(v[6], v[3]))
+                cached = self._fk_cache = (lengths, (v[0], v[1], v[2]), R, rpy, converged)
+        _, p, R, rpy, converged = cached
         return PlatformTruth(
             stamp_ns=now,
             state=state,
             faults=faults,
-            lengths_m=(lengths[0], lengths[1], lengths[2], lengths[3], lengths[4], lengths[5]),
-            speeds_mps=(speeds[0], speeds[1], speeds[2], speeds[3], speeds[4], speeds[5]),
-            p_PD_m=(p[0], p[1], p[2]),
-            R_PD=(
-                (R[0][0], R[0][1], R[0][2]),
-                (R[1][0], R[1][1], R[1][2]),
-                (R[2][0], R[2][1], R[2][2]),
-            ),
-            rpy_PD_rad=rpy_from_rotation(fk.R_PD),
-            fk_valid=fk.converged,
+            lengths_m=lengths,  # type: ignore[arg-type]  # six, from the six legs
+            speeds_mps=speeds,  # type: ignore[arg-type]
+            p_PD_m=p,
+            R_PD=R,
+            rpy_PD_rad=rpy,
+            fk_valid=converged,
         )
 
     def stats(self) -> EmulatorStats:
@@ -333,19 +362,23 @@ class StewartEmulator:
         assert sock is not None
         period_ns = round(1e9 / self.config.feedback_rate_hz)
         next_fb = self._clock() + period_ns
+        at_cycle = self.config.read_at_cycle
+        watch: list[socket.socket] = [] if at_cycle else [sock]
         while not self._stop.is_set():
             now = self._clock()
             wake = next_fb
-            if self._delayed_rx:
+            if self._delayed_rx and not at_cycle:
                 wake = min(wake, self._delayed_rx[0][0])
             if self._delayed_tx:
                 wake = min(wake, self._delayed_tx[0][0])
             timeout = max(0.0, min((wake - now) * 1e-9, 0.05))
-            readable, _, _ = select.select([sock], [], [], timeout)
+            readable, _, _ = select.select(watch, [], [], timeout)
             if readable:
                 self._drain(sock)
             now = self._clock()
             with self._lock:
+                if at_cycle:
+                    self._catch_up(now)
                 while self._delayed_rx and self._delayed_rx[0][0] <= now:
                     t, _n, data, src = heapq.heappop(self._delayed_rx)
                     self._deliver(data, src, t)
@@ -361,6 +394,40 @@ class StewartEmulator:
                     tx.append(heapq.heappop(self._delayed_tx)[2])
             for data in tx:
                 self._send(data)
+            if self.observer is not None:
+                self._observe(self.observer)
+
+    def _catch_up(self, now: int) -> None:
+        """``read_at_cycle``: take in every command received up to ``now``, each at its own
+        arrival time, in order (the lock is held). Otherwise nothing: the thread wakes."""
+        sock = self._sock
+        if not self.config.read_at_cycle or sock is None:
+            return
+        since, self._last_read_ns = self._last_read_ns, now
+        while True:
+            got = rxstamp.recv_stamped(sock, 2048, self._clock, since)
+            if got is None:
+                break
+            self._accept(*got, queue_all=True)
+        while self._delayed_rx and self._delayed_rx[0][0] <= now:
+            t, _n, data, src = heapq.heappop(self._delayed_rx)
+            self._deliver(data, src, t)
+
+    def _observe(self, obs: Callable[[str, str], None]) -> None:
+        """Tell the observer what changed: ``stewart`` (its state), ``stewart legs``."""
+        core = self.core
+        speed = max(abs(v) for v in core.legs.speeds_mps)
+        now = (core.state.name, "at_rest" if speed < REST_SPEED else "moving")
+        last = self._observed
+        if now == last:
+            return
+        self._observed = now
+        try:
+            for what, value, before in zip(("stewart", "stewart legs"), now, last, strict=True):
+                if value != before:
+                    obs(what, value)
+        except Exception:  # an observer's bug must not stop the controller
+            log.exception("emulated Stewart controller: observer failed")
 
     def _drain(self, sock: socket.socket) -> None:
         while True:
@@ -372,26 +439,28 @@ class StewartEmulator:
                 return  # e.g. ICMP port unreachable from a gone peer: nothing to read
             rx_ns = self._clock()
             with self._lock:
-                src_addr: Address = (str(src[0]), int(src[1]))
-                if self._allowed is not None and src_addr != self._allowed:
-                    self._c["foreign"] += 1
-                    continue
-                f = self._faults
-                if f.command_loss and self._rng.random() < f.command_loss:
-                    self._c["drop_cmd"] += 1
-                    continue
-                if f.command_corrupt and self._rng.random() < f.command_corrupt:
-                    data = self._corrupt(data)
-                    self._c["corrupt_cmd"] += 1
-                jitter = self._rng.uniform(0.0, f.jitter_s) if f.jitter_s else 0.0
-                delay = f.command_delay_s + jitter
-                if delay > 0.0:
-                    self._n += 1
-                    heapq.heappush(
-                        self._delayed_rx, (rx_ns + round(delay * 1e9), self._n, data, src_addr)
-                    )
-                else:
-                    self._deliver(data, src_addr, rx_ns)
+                self._accept(data, (str(src[0]), int(src[1])), rx_ns, queue_all=False)
+
+    def _accept(self, data: bytes, src_addr: Address, rx_ns: int, queue_all: bool) -> None:
+        """One datagram in (lock held): the link's faults, then delivered or delayed.
+        ``queue_all``: even an undelayed one goes through the queue (in arrival order)."""
+        if self._allowed is not None and src_addr != self._allowed:
+            self._c["foreign"] += 1
+            return
+        f = self._faults
+        if f.command_loss and self._rng.random() < f.command_loss:
+            self._c["drop_cmd"] += 1
+            return
+        if f.command_corrupt and self._rng.random() < f.command_corrupt:
+            data = self._corrupt(data)
+            self._c["corrupt_cmd"] += 1
+        jitter = self._rng.uniform(0.0, f.jitter_s) if f.jitter_s else 0.0
+        delay = f.command_delay_s + jitter
+        if delay > 0.0 or queue_all:
+            self._n += 1
+            heapq.heappush(self._delayed_rx, (rx_ns + round(delay * 1e9), self._n, data, src_addr))
+        else:
+            self._deliver(data, src_addr, rx_ns)
 
     def _deliver(self, data: bytes, src: Address, rx_ns: int) -> None:
         if self.core.on_datagram(data, rx_ns) is not None:

@@ -70,9 +70,12 @@ class PlainSensor:
         self.sock.close()
 
 
-def test_a_plain_protocol_client_moves_the_robot():
+@pytest.mark.parametrize("read_at_cycle", [False, True], ids=["wake", "read-at-cycle"])
+def test_a_plain_protocol_client_moves_the_robot(read_at_cycle):
     sensor = PlainSensor()
-    cfg = RobotEmulatorConfig(sensor_port=sensor.port, motion=STREAMING)
+    cfg = RobotEmulatorConfig(
+        sensor_port=sensor.port, motion=STREAMING, read_at_cycle=read_at_cycle
+    )
     target = (0.1, 0.05, -0.05, 0.0, 0.6, 0.2)
     with EmulatedRobot(cfg) as robot:
         first = sensor.serve(1, target)
@@ -88,11 +91,12 @@ def test_a_plain_protocol_client_moves_the_robot():
     sensor.close()
 
 
-def test_abb_robot_client_drives_the_emulator():
+@pytest.mark.parametrize("read_at_cycle", [False, True], ids=["wake", "read-at-cycle"])
+def test_abb_robot_client_drives_the_emulator(read_at_cycle):
     """A third-party sensor-side client, in the plain loop a Python user writes."""
     egm = LoopbackEGM()
     port = egm.socket.getsockname()[1]
-    cfg = RobotEmulatorConfig(sensor_port=port, motion=STREAMING)
+    cfg = RobotEmulatorConfig(sensor_port=port, motion=STREAMING, read_at_cycle=read_at_cycle)
     goal_deg = [5.0, 10.0, -5.0, 0.0, 35.0, 0.0]
     with EmulatedRobot(cfg) as robot:
         n = 0
@@ -110,10 +114,14 @@ def test_abb_robot_client_drives_the_emulator():
     egm.close()
 
 
-def test_abb_defaults_make_a_streaming_client_far_too_slow_and_stop_after_condtime():
+@pytest.mark.parametrize("read_at_cycle", [False, True], ids=["wake", "read-at-cycle"])
+def test_abb_defaults_make_a_streaming_client_far_too_slow_and_stop_after_condtime(
+    read_at_cycle,
+):
     """ABB's \\MaxSpeedDeviation 1 °/s and \\CondTime 1 s, reproduced (docs/egm troubleshooting)."""
     sensor = PlainSensor()
-    cfg = RobotEmulatorConfig(sensor_port=sensor.port)  # every default is ABB's
+    # every default is ABB's
+    cfg = RobotEmulatorConfig(sensor_port=sensor.port, read_at_cycle=read_at_cycle)
     start = RobotEmulatorConfig().initial_joints_rad
     target = (start[0] + 0.2, *start[1:])
     with EmulatedRobot(cfg) as robot:
@@ -128,17 +136,44 @@ def test_abb_defaults_make_a_streaming_client_far_too_slow_and_stop_after_condti
     sensor.close()
 
 
-def test_comm_timeout_raises_41822():
+@pytest.mark.parametrize("read_at_cycle", [False, True], ids=["wake", "read-at-cycle"])
+def test_comm_timeout_raises_41822(read_at_cycle):
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))  # a sensor that never answers
     cfg = RobotEmulatorConfig(
-        sensor_port=sock.getsockname()[1], motion=replace(STREAMING, comm_timeout_s=0.2)
+        sensor_port=sock.getsockname()[1],
+        motion=replace(STREAMING, comm_timeout_s=0.2),
+        read_at_cycle=read_at_cycle,
     )
     with EmulatedRobot(cfg) as robot:
         wait_for(lambda: robot.status().mci is MciState.ERROR, 3.0, "MCI error")
         assert any("41822" in e for e in robot.status().events)
         assert robot.status().missed_replies > 10
     sock.close()
+
+
+def test_read_at_cycle_counts_and_times_every_reply_as_when_woken():
+    """Read at the cycle, each reply still counts against the datagram it answered, with
+    its arrival time (kernel stamp): none missed, latencies of a prompt sensor, ≥ 0."""
+    sensor = PlainSensor()
+    cfg = RobotEmulatorConfig(sensor_port=sensor.port, motion=STREAMING, read_at_cycle=True)
+    try:
+        with EmulatedRobot(cfg) as robot:
+            sensor.serve(20, cfg.initial_joints_rad)
+            before = robot.status()
+            sensor.serve(300, cfg.initial_joints_rad)
+            after = robot.status()
+            lat = robot.reply_latencies_ns()
+    finally:
+        sensor.close()
+    # A sensor thread of this (ordinary) process may be late under load: a late reply is a
+    # miss in either mode; what reading at the cycle must not change is that each reply is
+    # matched and timed from its own arrival.
+    answered = after.replies - before.replies
+    missed = after.missed_replies - before.missed_replies
+    assert answered + missed >= 299 and missed <= 10
+    assert len(lat) == after.replies
+    assert min(lat) >= 0 and statistics.median(lat) < 2_000_000
 
 
 def test_sample_rate_multiplies_the_cycle():
@@ -151,9 +186,12 @@ def test_sample_rate_multiplies_the_cycle():
     sensor.close()
 
 
-def test_seqno_restarts_per_session():
+@pytest.mark.parametrize("read_at_cycle", [False, True], ids=["wake", "read-at-cycle"])
+def test_seqno_restarts_per_session(read_at_cycle):
     sensor = PlainSensor()
-    cfg = RobotEmulatorConfig(sensor_port=sensor.port, motion=STREAMING)
+    cfg = RobotEmulatorConfig(
+        sensor_port=sensor.port, motion=STREAMING, read_at_cycle=read_at_cycle
+    )
     with EmulatedRobot(cfg) as robot:
         assert sensor.serve(20, cfg.initial_joints_rad).seqno == 19
         robot.start_rapid()

@@ -57,9 +57,11 @@ class Client:
         self.sock.close()
 
 
-@pytest.fixture
-def emu():
-    e = StewartEmulator(EmulatorConfig(feedback_rate_hz=500.0))
+@pytest.fixture(params=[False, True], ids=["wake-per-datagram", "read-at-cycle"])
+def emu(request):
+    # Every behaviour holds in both ways of reading the commands (the emulated cell reads
+    # them at its cycle, with the kernel's receive stamps).
+    e = StewartEmulator(EmulatorConfig(feedback_rate_hz=500.0, read_at_cycle=request.param))
     e.start()
     yield e
     e.stop()
