@@ -20,10 +20,22 @@ Crash safety: chunks (zstd) are closed, flushed and fsync'ed at least every
 ``flush_period_s``; a writer killed with SIGKILL loses at most the open chunk.
 :func:`read_recording` reads such a truncated file back (every complete chunk).
 
+Subscription: the recorder subscribes to ``hil/<cell>/**`` only while a recording is
+open (from :meth:`Recorder.prepare` or :meth:`Recorder.start` to :meth:`Recorder.stop`):
+between runs Zenoh sends this process none of the cell's traffic. A run's recording
+misses nothing the cell publishes in answer to the ARM: the service prepares (declares
+the subscription) before it publishes the ARM, the declaration travels ahead of the
+command on every link, and samples that come in before ``start`` are held for it.
+
+Encoding: each message type's payload goes straight from the bus bytes to the JSON text
+by an encoder generated once per type (:func:`encode_payload`; the same text as
+:func:`to_json` of the decoded message, tested on every type), a few µs a message.
+
 Threads: the bus callback only appends to a bounded queue (never blocks the
 transport's thread; a full queue drops the message and counts it); one
-writer thread encodes, writes and flushes. ``start``/``stop`` only enqueue a
-marker and return at once.
+writer thread encodes, writes and flushes, in batches every ``min(50 ms, flush_period_s
+/ 4)`` while a recording is open, asleep otherwise. ``start``/``stop`` enqueue a
+marker and return (``stop`` withdraws the subscription: an undeclaration, no I/O).
 """
 
 from __future__ import annotations
@@ -35,19 +47,20 @@ import json
 import logging
 import math
 import os
-import queue
 import re
+import struct
 import threading
 import time
 import types
 import typing
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from hilmsg.bus import Bus
-from hilmsg.codec import Message, decode_any
+from hilmsg.bus import Bus, Subscription
+from hilmsg.codec import Message, decode_any, registered_types
 from hilmsg.errors import DecodeError
 from hilmsg.keys import Keys
 
@@ -145,7 +158,208 @@ def to_json(msg: Message) -> bytes:
     return text.encode()
 
 
+# --- compiled: bus bytes straight to the recording's JSON, per message type ------------------
+
+_U16 = struct.Struct("<H")
+_HEADER = struct.Struct("<BHB")
+_CODES = {"bool": "?", "enum": "B", "int": "q", "float": "d", "optfloat": "?d"}
+_MAGIC = 0x48
+
+
+@dataclass(frozen=True)
+class _Compiled:
+    """One message type's compiled encoder: bus payload → (JSON, stamp_ns, seq).
+
+    ``encode`` raises on anything the codec would refuse (the caller then keeps the payload
+    raw, as before) and returns None when a float is not finite (the caller then takes the
+    general path, which writes those as null)."""
+
+    cls: type[Message]
+    encode: Callable[[bytes], tuple[bytes, int | None, int]]
+
+
+def _field_kinds(cls: type[Message]) -> list[tuple[str, str, Any]] | None:
+    """``(name, kind, extra)`` per field in order, the codec's rules (``hilmsg/codec.py``);
+    None for a field this compiler does not know (the general path then does it)."""
+    hints = typing.get_type_hints(cls)
+    out: list[tuple[str, str, Any]] = []
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        hint = hints[f.name]
+        origin, args = typing.get_origin(hint), typing.get_args(hint)
+        if hint is bool:
+            out.append((f.name, "bool", None))
+        elif isinstance(hint, type) and issubclass(hint, enum.IntEnum):
+            out.append((f.name, "enum", hint))
+        elif hint is int:
+            out.append((f.name, "int", None))
+        elif hint is float:
+            out.append((f.name, "float", None))
+        elif hint is str:
+            out.append((f.name, "str", None))
+        elif origin is tuple and len(args) == 2 and args[1] is Ellipsis and args[0] is float:
+            out.append((f.name, "floats", None))
+        elif origin is tuple and args and all(a is float for a in args):
+            out.append((f.name, "tuple", len(args)))
+        elif origin in (typing.Union, types.UnionType) and set(args) == {float, type(None)}:
+            out.append((f.name, "optfloat", None))
+        else:
+            return None
+    return out
+
+
+def _compile(cls: type[Message]) -> _Compiled | None:
+    """Generate the encoder of ``cls`` (Python source, compiled once): the payload unpacked
+    a struct at a time (the codec's layout: runs of fixed-size fields, then each string or
+    float list with its uint16 count), checked as the codec checks it, and written into the
+    JSON text of :func:`to_json` by one f-string. None: the general path serves ``cls``."""
+    kinds = _field_kinds(cls)
+    if kinds is None or getattr(cls, "__post_init__", None) is not None:
+        return None  # a type that validates itself: decode it (general path)
+    env: dict[str, Any] = {
+        "_U16": _U16.unpack_from,
+        "_str": json.encoder.encode_basestring_ascii,  # what json.dumps writes for a str
+        "_unpack": struct.unpack_from,
+        "_DecodeError": DecodeError,
+    }
+    lines = ["def encode(data):", "    off = 4"]
+    parts: list[str] = []  # f-string pieces
+    floats: list[str] = []  # expressions of every float, for the finiteness check
+    checks: list[str] = []
+    run: list[tuple[str, str, Any]] = []
+    n_seg = 0
+
+    def flush_run() -> None:
+        nonlocal n_seg
+        if not run:
+            return
+        fmt = "<"
+        for _name, kind, extra in run:
+            fmt += "d" * extra if kind == "tuple" else _CODES[kind]
+        st = struct.Struct(fmt)
+        v = f"v{n_seg}"
+        env[f"_S{n_seg}"] = st.unpack_from
+        lines.append(f"    {v} = _S{n_seg}(data, off)")
+        lines.append(f"    off += {st.size}")
+        i = 0
+        for name, kind, extra in run:
+            key = json.dumps(name) + ":"
+            if kind == "bool":
+                parts.append(f'{key}{{"true" if {v}[{i}] else "false"}}')
+                i += 1
+            elif kind == "enum":
+                table = f"_E_{name}"
+                env[table] = {m.value: json.dumps(m.name) for m in extra}
+                checks.append(f"    e_{name} = {table}[{v}[{i}]]")  # KeyError: not a member
+                parts.append(f"{key}{{e_{name}}}")
+                i += 1
+            elif kind == "int":
+                parts.append(f"{key}{{{v}[{i}]}}")
+                ints[name] = f"{v}[{i}]"
+                i += 1
+            elif kind == "float":
+                parts.append(f"{key}{{{v}[{i}]!r}}")
+                floats.append(f"{v}[{i}]")
+                i += 1
+            elif kind == "optfloat":
+                parts.append(f'{key}{{repr({v}[{i + 1}]) if {v}[{i}] else "null"}}')
+                floats.append(f"{v}[{i + 1}]")
+                i += 2
+            else:  # tuple of fixed length
+                items = ",".join(f"{{{v}[{i + k}]!r}}" for k in range(extra))
+                parts.append(f"{key}[{items}]")
+                floats.extend(f"{v}[{i + k}]" for k in range(extra))
+                i += extra
+        run.clear()
+        n_seg += 1
+
+    ints: dict[str, str] = {}  # int fields: where their values are (stamp_ns, seq)
+    for name, kind, extra in kinds:
+        if kind in ("str", "floats"):
+            flush_run()
+            key = json.dumps(name) + ":"
+            lines.append("    (n,) = _U16(data, off)")
+            lines.append("    off += 2")
+            if kind == "str":
+                lines.append("    raw = data[off : off + n]")
+                lines.append("    if len(raw) != n:")
+                lines.append("        raise _DecodeError('truncated string')")
+                lines.append(f"    s_{name} = _str(raw.decode('utf-8'))")
+                lines.append("    off += n")
+                parts.append(f"{key}{{s_{name}}}")
+            else:
+                lines.append(f"    f_{name} = _unpack(f'<{{n}}d', data, off)")
+                lines.append("    off += 8 * n")
+                parts.append(f'{key}[{{",".join(map(repr, f_{name}))}}]')
+                floats.append(f"sum(f_{name})")
+        else:
+            run.append((name, kind, extra))
+    flush_run()
+    lines.append("    if off != len(data):")
+    lines.append("        raise _DecodeError('trailing bytes')")
+    lines.extend(checks)
+    if floats:
+        lines.append(f"    if ({' + '.join(floats)}) * 0.0 != 0.0:")
+        lines.append("        return None  # NaN or ±Inf somewhere: the general path")
+    stamp = ints.get("stamp_ns", "None")
+    seq = ints.get("seq", "0")
+    body = ",".join(parts)  # double quotes only: the f-string below is in triple single ones
+    lines.append(f"    text = f'''{{{{{body}}}}}'''")
+    lines.append(f"    return text.encode(), {stamp}, {seq}")
+    code = "\n".join(lines)
+    exec(compile(code, f"<recorder json encoder of {cls.__name__}>", "exec"), env)
+    return _Compiled(cls, env["encode"])
+
+
+_COMPILED: dict[int, _Compiled | None] = {}
+
+
+def _compiled(type_id: int) -> _Compiled | None:
+    got = _COMPILED.get(type_id, False)
+    if got is False:
+        cls = registered_types().get(type_id)
+        got = _COMPILED[type_id] = None if cls is None else _compile(cls)
+    return got  # type: ignore[return-value]
+
+
+def encode_payload(payload: bytes) -> tuple[type[Message], bytes, int | None, int]:
+    """A bus payload as the recording writes it: ``(type, JSON, stamp_ns, seq)``, the JSON
+    that :func:`to_json` writes for ``decode_any(payload)``. Raises what ``decode_any``
+    raises for a payload that is not a valid message (``DecodeError``, ``ValueError``,
+    ``TypeError``)."""
+    if len(payload) >= 4:
+        magic, type_id, version = _HEADER.unpack_from(payload)
+        fast = _compiled(type_id) if magic == _MAGIC else None
+        if fast is not None and version == fast.cls.VERSION:
+            try:
+                got = fast.encode(payload)
+            except (struct.error, KeyError, UnicodeDecodeError, DecodeError):
+                got = None
+                fast = None  # let the codec decide (and word) the refusal
+            if got is not None:
+                text, stamp, seq = got
+                return fast.cls, text, stamp, seq  # type: ignore[union-attr]
+    msg = decode_any(payload)
+    stamp = getattr(msg, "stamp_ns", None)
+    seq = getattr(msg, "seq", 0)
+    return (
+        type(msg),
+        to_json(msg),
+        stamp if isinstance(stamp, int) else None,
+        seq if isinstance(seq, int) else 0,
+    )
+
+
 # --- the recorder ------------------------------------------------------------------------------
+
+
+class _Declaring:
+    """Stands for the subscription while it is being declared (its first samples count)."""
+
+    def close(self) -> None:
+        pass
+
+
+_DECLARING = _Declaring()
 
 
 @dataclass(frozen=True)
@@ -223,25 +437,23 @@ class _File:
         """Write one bus sample; False when it had to be kept raw."""
         log_time = rx_ns + self.offset_ns
         try:
-            msg = decode_any(payload)
+            cls, text, stamp, seq = encode_payload(payload)
         except (DecodeError, ValueError, TypeError):
             self.writer.add_message(self.channel(key, None), log_time, payload, log_time)
             self.dirty = True
             return False
-        stamp = getattr(msg, "stamp_ns", None)
         # The sender's stamp when it is on this host's monotonic clock (within a minute of the
         # arrival); otherwise (another clock, a bug) the arrival time stands in for it.
-        if isinstance(stamp, int) and abs(stamp - rx_ns) < _PLAUSIBLE_NS:
+        if stamp is not None and abs(stamp - rx_ns) < _PLAUSIBLE_NS:
             publish = stamp + self.offset_ns
         else:
             publish = log_time
-        seq = getattr(msg, "seq", 0)
         self.writer.add_message(
-            self.channel(key, type(msg)),
+            self.channel(key, cls),
             log_time,
-            to_json(msg),
+            text,
             max(publish, 0),
-            sequence=seq & 0xFFFFFFFF if isinstance(seq, int) else 0,
+            sequence=seq & 0xFFFFFFFF,
         )
         self.dirty = True
         return True
@@ -262,6 +474,10 @@ class _File:
 
 class Recorder:
     """Records ``hil/<cell>/**`` into one MCAP file per run. See the module doc.
+
+    The cell's traffic reaches this process only while a recording is open (or about to
+    be: :meth:`prepare`): the subscription is declared by :meth:`prepare` / :meth:`start`
+    and withdrawn by :meth:`stop`, so Zenoh stops sending those samples here at all.
 
     ``on_closed(run_dir)`` runs on the writer thread after a recording is
     finished (e.g. to hand the report to another thread); it must not block long.
@@ -290,12 +506,17 @@ class Recorder:
         self._on_closed = on_closed
         self._mono = mono_clock
         self._wall = wall_clock
-        self._queue: queue.Queue[tuple[str, bytes, int] | _Start | _Stop | _Close] = queue.Queue(
-            queue_size
-        )
+        # Samples and the start/stop/close markers, in arrival order (append and popleft are
+        # atomic: the bus thread appends, the writer takes). Bounded by ``queue_size``.
+        self._queue: deque[tuple[str, bytes, int] | _Start | _Stop | _Close] = deque()
+        self._queue_size = queue_size
+        self._wake = threading.Event()  # a marker was queued: the writer acts at once
         self._active = False
         self._current: Path | None = None
         self._lock = threading.Lock()
+        self._sub_lock = threading.Lock()  # declaring / withdrawing the subscription
+        self._sub: Subscription | None = None
+        self._pending: deque[tuple[str, bytes, int]] = deque(maxlen=queue_size)
         self._thread: threading.Thread | None = None
         self._attached = False
         self.messages = 0
@@ -309,14 +530,42 @@ class Recorder:
     # --- lifecycle -------------------------------------------------------------------------
 
     def attach(self) -> None:
-        """Subscribe to every key of the cell and start the writer thread. Idempotent."""
+        """Start the writer thread (it sleeps until a recording starts). Idempotent."""
         with self._lock:
             if self._attached:
                 return
             self._attached = True
         self._thread = threading.Thread(target=self._run, name="hil-recorder", daemon=True)
         self._thread.start()
-        self._bus.subscribe_raw(self.keys.everything, self._on_sample)
+
+    def prepare(self) -> None:
+        """Subscribe to every key of the cell now, ahead of :meth:`start` (idempotent).
+
+        Zenoh sends a peer's samples here once the subscription's declaration has reached
+        that peer; the declaration leaves on each link ahead of anything this process
+        publishes after it. So a command published after ``prepare`` (the ARM) reaches
+        every peer behind the declaration, and whatever they publish in answer is recorded.
+        """
+        with self._sub_lock:
+            if self._sub is None:
+                # Set before samples can come in: the callback holds them from the first.
+                self._sub = _DECLARING
+                try:
+                    sub = self._bus.subscribe_raw(self.keys.everything, self._on_sample)
+                except BaseException:
+                    self._sub = None
+                    raise
+                self._sub = sub
+
+    def _release(self) -> None:
+        """Withdraw the subscription unless a recording is open."""
+        with self._sub_lock:
+            with self._lock:
+                if self._active or self._sub is None:
+                    return
+                sub, self._sub = self._sub, None
+                self._pending.clear()
+            sub.close()
 
     def start(self, label: str = "run", path: Path | None = None) -> Path:
         """Begin a recording (closing any open one); returns its run folder.
@@ -325,6 +574,7 @@ class Recorder:
         it is ``<directory>/<timestamp>-<label>/recording.mcap``.
         """
         self.attach()
+        self.prepare()
         if path is None:
             stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(self._wall() / 1e9))
             run_dir = self.directory / f"{stamp}-{_slug(label)}"
@@ -336,19 +586,28 @@ class Recorder:
             path = run_dir / RECORDING_NAME
         meta = {**self._metadata, "started_unix_ns": str(self._wall())}
         with self._lock:
-            self._queue.put(_Start(Path(path), label, meta), timeout=5.0)
+            self._queue.append(_Start(Path(path), label, meta))
+            self._queue.extend(self._pending)  # what came in since prepare(), in order
+            self._pending.clear()
             self._active = True
             self._current = Path(path)
+        self._wake.set()
         return Path(path).parent
 
     def stop(self) -> Path | None:
-        """End the open recording (written out by the writer thread); its run folder or None."""
+        """End the open recording (written out by the writer thread); its run folder or None.
+
+        The subscription is withdrawn (also after a :meth:`prepare` that no start followed)."""
         with self._lock:
             if not self._active:
-                return None
-            self._active = False
-            current, self._current = self._current, None
-            self._queue.put(_Stop(), timeout=5.0)
+                current = None
+            else:
+                self._active = False
+                current, self._current = self._current, None
+                self._queue.append(_Stop())
+        if current is not None:
+            self._wake.set()
+        self._release()
         return current.parent if current is not None else None
 
     def close(self, timeout_s: float = 10.0) -> None:
@@ -356,12 +615,18 @@ class Recorder:
         self.stop()
         t = self._thread
         if t is not None and t.is_alive():
-            self._queue.put(_Close(), timeout=timeout_s)
+            self._queue.append(_Close())
+            self._wake.set()
             t.join(timeout_s)
 
     @property
     def recording(self) -> bool:
         return self._active
+
+    @property
+    def subscribed(self) -> bool:
+        """The cell's traffic is coming here (a recording open or prepared)."""
+        return self._sub is not None
 
     def stats(self) -> RecorderStats:
         return RecorderStats(
@@ -369,7 +634,7 @@ class Recorder:
             messages=self.messages,
             raw_messages=self.raw_messages,
             dropped=self.dropped,
-            queue_depth=self._queue.qsize(),
+            queue_depth=len(self._queue),
             flushes=self.flushes,
             errors=self.errors,
             last_error=self.last_error,
@@ -379,11 +644,17 @@ class Recorder:
 
     def _on_sample(self, key: str, payload: bytes, rx_ns: int) -> None:
         if not self._active:
-            return
-        try:
-            self._queue.put_nowait((key, payload, rx_ns))
-        except queue.Full:
+            # Prepared, not yet started (between the subscription and the start): held for
+            # the recording about to open, so that nothing answering the ARM is lost.
+            with self._lock:
+                if not self._active:
+                    if self._sub is not None:
+                        self._pending.append((key, payload, rx_ns))
+                    return
+        if len(self._queue) >= self._queue_size:
             self.dropped += 1
+            return
+        self._queue.append((key, payload, rx_ns))
 
     # --- writer thread ---------------------------------------------------------------------
 
@@ -407,46 +678,56 @@ class Recorder:
                 self._fail("on_closed callback", exc)
 
     def _run(self) -> None:
+        """Batches: asleep without a recording (until a marker wakes it), otherwise awake
+        every ``min(50 ms, flush_period_s / 4)`` to write what came in and flush on time."""
         period_ns = int(self.flush_period_s * 1e9)
         tick = min(0.05, self.flush_period_s / 4)
         last_flush = self._mono()
+        q = self._queue
         while True:
-            try:
-                item = self._queue.get(timeout=tick)
-            except queue.Empty:
-                item = None
-            if isinstance(item, tuple):
-                f = self._open
-                if f is not None:
+            self._wake.wait(tick if self._open is not None else None)
+            self._wake.clear()
+            while q:
+                item = q.popleft()
+                if isinstance(item, tuple):
+                    f = self._open
+                    if f is not None:
+                        try:
+                            if not f.write(*item):
+                                self.raw_messages += 1
+                            self.messages += 1
+                        except Exception as exc:
+                            self._fail("write", exc)
+                elif isinstance(item, _Start):
+                    self._close_open()
                     try:
-                        if not f.write(*item):
-                            self.raw_messages += 1
-                        self.messages += 1
+                        self._open = _File(
+                            item.path, item.label, item.metadata, self._wall() - self._mono()
+                        )
+                        last_flush = self._mono()
                     except Exception as exc:
-                        self._fail("write", exc)
-            elif isinstance(item, _Start):
-                self._close_open()
-                try:
-                    self._open = _File(
-                        item.path, item.label, item.metadata, self._wall() - self._mono()
-                    )
+                        self._fail(f"opening {item.path}", exc)
+                elif isinstance(item, _Stop):
+                    self._close_open()
+                elif isinstance(item, _Close):
+                    self._close_open()
+                    return
+                f = self._open
+                if f is not None and f.dirty and self._mono() - last_flush >= period_ns:
+                    self._flush(f)
                     last_flush = self._mono()
-                except Exception as exc:
-                    self._fail(f"opening {item.path}", exc)
-            elif isinstance(item, _Stop):
-                self._close_open()
-            elif isinstance(item, _Close):
-                self._close_open()
-                return
             f = self._open
             now = self._mono()
             if f is not None and f.dirty and now - last_flush >= period_ns:
-                try:
-                    f.flush_now()
-                    self.flushes += 1
-                except Exception as exc:
-                    self._fail("flush", exc)
+                self._flush(f)
                 last_flush = now
+
+    def _flush(self, f: _File) -> None:
+        try:
+            f.flush_now()
+            self.flushes += 1
+        except Exception as exc:
+            self._fail("flush", exc)
 
 
 # --- reading back ------------------------------------------------------------------------------

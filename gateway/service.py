@@ -47,7 +47,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from gateway.catalog import ScenarioCatalog, ScenarioSummary
 from hilmsg.bus import Bus, Publisher
 from hilmsg.command import CommandKind, MissionCommand
-from hilmsg.errors import ConfigError, NotReady
+from hilmsg.errors import ConfigError, DecodeError, NotReady
 from hilmsg.health import DeviceHealth, HealthState
 from hilmsg.keys import Keys
 from hilmsg.loop import LoopState, LoopStatus
@@ -89,7 +89,10 @@ class ProcessTable(Protocol):
 
 
 class RunRecorder(Protocol):
-    """What the service asks of the recorder: both calls return at once (no I/O wait)."""
+    """What the service asks of the recorder: both calls return at once (no I/O wait).
+
+    A recorder may also have ``prepare()`` (subscribe ahead of ``start``): the service
+    calls it before it publishes the ARM (``gateway.recorder.Recorder``)."""
 
     def start(self, label: str) -> Path: ...
     def stop(self) -> Path | None: ...
@@ -306,6 +309,7 @@ class GatewayService:
         self._seq = int(wall_clock() * 1000)
         self.commands_sent = 0
         self.publish_errors = 0
+        self.decode_errors = 0  # loop states that did not decode
         self._audit_file: Any = None
         if audit_path is not None:
             audit_path.parent.mkdir(parents=True, exist_ok=True)
@@ -326,7 +330,8 @@ class GatewayService:
         self._bus.subscribe(k.health_all, DeviceHealth, self._on_health)
         self._bus.subscribe(k.loop_status, LoopStatus, self._on_status)
         self._bus.subscribe(k.mission_events, MissionEvent, self._on_event)
-        self._bus.subscribe(k.loop_state, LoopState, self._on_state)
+        # Raw: a LoopState is decoded only when the telemetry takes one (every 10th at 250 Hz).
+        self._bus.subscribe_raw(k.loop_state, self._on_state_raw)
         if self._alive_name:
             self._bus.declare_alive(k.alive(self._alive_name))
 
@@ -425,6 +430,17 @@ class GatewayService:
     def _on_event(self, msg: MissionEvent, _rx_ns: int) -> None:
         with self._lock:
             self._events.append((msg, self._wall()))
+
+    def _on_state_raw(self, _key: str, payload: bytes, rx_ns: int) -> None:
+        # The decimation decides before the decoding: the others are not even decoded.
+        if self._clock() - self._last_tele_ns < self._tele_period_ns:
+            return
+        try:
+            msg = LoopState.decode(payload)
+        except DecodeError:
+            self.decode_errors += 1
+            return
+        self._on_state(msg, rx_ns)
 
     def _on_state(self, msg: LoopState, _rx_ns: int) -> None:
         now = self._clock()
@@ -812,8 +828,13 @@ class GatewayService:
             scenario = self._selection.name if self._selection else ""
             if not scenario and self._status is not None:
                 scenario = self._status[0].scenario
+        # The recorder subscribes before the ARM goes out, so that everything the cell
+        # publishes in answer reaches it (recorder.prepare; the recording opens just after).
+        prepared = self._prepare_recording()
         seq, error = self._publish(CommandKind.ARM, who, scenario=scenario)
         if seq is None:
+            if prepared:
+                self._unprepare_recording()
             self._record(who, "arm", scenario, f"error: {error}")
             return CommandResult(
                 kind="ARM", seq=None, accepted=False, published=False, detail=error, error=error
@@ -918,6 +939,29 @@ class GatewayService:
         )
 
     # --- recording -------------------------------------------------------------------------
+
+    def _prepare_recording(self) -> bool:
+        """Have the recorder subscribe now, ahead of the recording (if it can)."""
+        prepare = getattr(self._recorder, "prepare", None)
+        if prepare is None:
+            return False
+        try:
+            prepare()
+        except Exception as exc:
+            log.error("recorder prepare failed: %r", exc)
+            return False
+        return True
+
+    def _unprepare_recording(self) -> None:
+        """The ARM did not go out: the recorder withdraws its subscription (unless a
+        recording is open)."""
+        with self._lock:
+            open_now = self._recording is not None
+        if self._recorder is not None and not open_now:
+            try:
+                self._recorder.stop()
+            except Exception as exc:
+                log.error("recorder stop failed: %r", exc)
 
     def _start_recording(self, label: str) -> None:
         if self._recorder is None:

@@ -84,7 +84,7 @@ def test_round_trip(tmp_path: Path) -> None:
     assert len(msgs) == 103
     loop = [m for m in msgs if m.topic == "hil/lab/loop/state"]
     assert [m.data["seq"] for m in loop] == list(range(100))
-    assert loop[0].schema == "hil.LoopState.v1" and loop[5].data["phase"] == "APPROACH"
+    assert loop[0].schema == LoopState.schema() and loop[5].data["phase"] == "APPROACH"
     assert all(a.log_time_ns <= b.log_time_ns for a, b in itertools.pairwise(loop))
     assert abs(loop[0].log_time_ns / 1e9 - time.time()) < 60  # log time on the Unix epoch
     (h,) = (m for m in msgs if m.topic == "hil/lab/health/robot")
@@ -106,7 +106,7 @@ def test_round_trip(tmp_path: Path) -> None:
         assert summary is not None and summary.statistics is not None
         assert summary.statistics.message_count == 103
         schemas = {s.name: json.loads(s.data) for s in summary.schemas.values()}
-        assert schemas["hil.LoopState.v1"]["properties"]["phase"]["enum"][0] == "IDLE"
+        assert schemas[LoopState.schema()]["properties"]["phase"]["enum"][0] == "IDLE"
         assert {c.message_encoding for c in summary.channels.values()} == {
             "json",
             "application/octet-stream",
@@ -182,3 +182,137 @@ def test_sigkill_loses_at_most_the_flush_period(tmp_path: Path) -> None:
     slack_ns = int((period + 0.25) * 1e9)
     must_have = max(s for s, t in published if t <= kill_ns - slack_ns)
     assert seqs[-1] >= must_have, (seqs[-1], must_have)
+
+
+def test_no_subscription_and_no_traffic_while_not_recording(tmp_path: Path) -> None:
+    """The cell's traffic reaches the recorder only while it records (issue: the idle
+    gateway decoded and dropped every bus sample)."""
+    keys = Keys("lab")
+    bus = InMemoryBus()
+    subs = bus._hub["subs"]
+    rec = Recorder(bus, keys, tmp_path, flush_period_s=0.1)
+    rec.attach()
+    assert not rec.subscribed and not [k for k, _ in subs if k == keys.everything]
+    rec.start("a")
+    assert rec.subscribed and [k for k, _ in subs if k == keys.everything]
+    rec.stop()
+    assert not rec.subscribed and not [k for k, _ in subs if k == keys.everything]
+    rec.prepare()  # ahead of a start (the service: before the ARM goes out)
+    assert rec.subscribed
+    assert rec.stop() is None  # nothing was recording: the prepared subscription goes
+    assert not rec.subscribed
+    rec.close()
+
+
+def test_every_compiled_encoder_writes_what_to_json_writes() -> None:
+    """Bus bytes → JSON per type, against decode_any + to_json, with every kind of field,
+    non-finite floats, odd strings; and payloads the codec refuses stay refused."""
+    import dataclasses
+    import enum
+    import math
+    import random
+    import typing
+
+    from gateway.recorder import encode_payload
+    from hilmsg.codec import decode_any
+    from hilmsg.errors import DecodeError
+
+    rng = random.Random(3)
+
+    def value(hint, odd):
+        origin, args = typing.get_origin(hint), typing.get_args(hint)
+        if hint is bool:
+            return rng.random() < 0.5
+        if isinstance(hint, type) and issubclass(hint, enum.IntEnum):
+            return rng.choice(list(hint))
+        if hint is int:
+            return rng.randrange(-(2**62), 2**62)
+        if hint is float:
+            if odd and rng.random() < 0.2:
+                return rng.choice([math.nan, math.inf, -math.inf])
+            return rng.uniform(-1e6, 1e6) * rng.choice([1.0, 1e-9, 1e9])
+        if hint is str:
+            return rng.choice(["", "abc", 'a "quote"\\n', "ümlaut ✓", "NaN", "Infinity"])
+        if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
+            return tuple(value(float, odd) for _ in range(rng.randint(0, 5)))
+        if origin is tuple:
+            return tuple(value(float, odd) for _ in args)
+        return None if rng.random() < 0.4 else value(float, odd)
+
+    for cls in registered_types().values():
+        hints = typing.get_type_hints(cls)
+        for k in range(100):
+            msg = cls(**{f.name: value(hints[f.name], k % 3 == 0) for f in dataclasses.fields(cls)})
+            data = msg.encode()
+            got_cls, text, stamp, seq = encode_payload(data)
+            assert got_cls is cls and text == to_json(decode_any(data)), cls
+            assert stamp == getattr(msg, "stamp_ns", None)
+            assert seq == getattr(msg, "seq", 0)
+        good = msg.encode()
+        for bad in (good[:-1], good + b"\x00", good[:3], b"\x47" + good[1:]):
+            with pytest.raises((DecodeError, ValueError, TypeError)):
+                decode_any(bad)
+            with pytest.raises((DecodeError, ValueError, TypeError)):
+                encode_payload(bad)
+
+
+@pytest.mark.integration
+def test_a_recording_over_zenoh_misses_nothing_a_peer_publishes_in_answer(tmp_path: Path) -> None:
+    """As the service arms: prepare (subscribe), publish the command, start. Every sample a
+    peer publishes after it received the command is in the recording; while not recording,
+    no subscription matches the peer's publisher (Zenoh sends it nothing)."""
+    import threading
+
+    from gateway.cell_files import free_port
+    from hilmsg.bus import BusConfig, ZenohBus
+    from hilmsg.command import CommandKind, MissionCommand
+
+    port = free_port()
+    keys = Keys("zr")
+    gw = ZenohBus(BusConfig(listen=(f"tcp/127.0.0.1:{port}",)))
+    peer = ZenohBus(BusConfig(connect=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        states = peer.session.declare_publisher(keys.loop_state)
+        answered: dict[int, int] = {}
+        done = threading.Event()
+
+        def on_command(cmd: MissionCommand, _rx: int) -> None:
+            # At once, on the command's arrival: the first sample that must be recorded.
+            for i in range(20):
+                states.put(loop_state(cmd.seq * 100 + i).encode())
+            answered[cmd.seq] = cmd.seq * 100
+            done.set()
+
+        peer.subscribe(keys.mission_command, MissionCommand, on_command)
+        commands = gw.publisher(keys.mission_command, MissionCommand)
+        # The peer's subscription has reached the gateway once a command gets through.
+        ready = time.monotonic() + 10.0
+        while not done.is_set():
+            assert time.monotonic() < ready, "the peer never received a command"
+            commands.put(MissionCommand(0, 0, CommandKind.RESET, "", "", "test", ""))
+            done.wait(0.05)
+        rec = Recorder(gw, keys, tmp_path, flush_period_s=0.1)
+        rec.attach()
+        assert not states.matching_status.matching  # not recording: nothing subscribed
+        runs = []
+        for run in range(1, 6):
+            done.clear()
+            rec.prepare()
+            commands.put(MissionCommand(0, run, CommandKind.ARM, "paper", "", "test", ""))
+            runs.append(rec.start(f"run{run}"))
+            assert done.wait(10.0)
+            time.sleep(0.2)
+            rec.stop()
+            time.sleep(0.05)
+            assert not states.matching_status.matching
+        rec.close()
+        for run, run_dir in enumerate(runs, start=1):
+            seqs = [
+                m.data["seq"]
+                for m in read_recording(run_dir / "recording.mcap")
+                if m.topic == keys.loop_state
+            ]
+            assert seqs == list(range(run * 100, run * 100 + 20)), (run, seqs)
+    finally:
+        peer.close()
+        gw.close()

@@ -288,3 +288,68 @@ def test_liveliness_lost_while_disarmed_does_not_abort() -> None:
     cell.set_alive("stewart", False)
     assert CommandKind.ABORT not in [c.kind for c in cell.loop.commands]
     assert not cell.service.status().abort.latched
+
+
+class _PreparingRecorder(_FakeRecorder):
+    """A recorder that subscribes ahead (gateway.recorder.Recorder.prepare)."""
+
+    def __init__(self, tmp: Path, cell_ref: list) -> None:
+        super().__init__(tmp)
+        self.cell_ref = cell_ref
+
+    def prepare(self) -> None:
+        loop = self.cell_ref[0].loop
+        armed = [c for c in loop.commands if c.kind == CommandKind.ARM]
+        self.calls.append(f"prepare (ARMs seen by the loop: {len(armed)})")
+
+
+def test_the_recorder_subscribes_before_the_arm_goes_out(tmp_path: Path) -> None:
+    ref: list = []
+    rec = _PreparingRecorder(tmp_path, ref)
+    cell = Cell(recorder=rec)
+    ref.append(cell)
+    cell.ready()
+    cell.service.arm("op")
+    assert rec.calls == ["prepare (ARMs seen by the loop: 0)", "start paper"]
+    assert [c.kind for c in cell.loop.commands][-1] == CommandKind.ARM
+
+
+def test_an_arm_that_is_not_published_withdraws_the_prepared_subscription(tmp_path: Path) -> None:
+    ref: list = []
+    rec = _PreparingRecorder(tmp_path, ref)
+    cell = Cell(recorder=rec)
+    ref.append(cell)
+    cell.ready()
+
+    class Broken:
+        def put(self, _msg) -> None:
+            raise OSError("bus down")
+
+    cell.service._pub = Broken()
+    result = cell.service.arm("op")
+    assert not result.published
+    assert rec.calls == ["prepare (ARMs seen by the loop: 0)", "stop"]
+    assert cell.service.status().recording is None
+
+
+def test_loop_states_the_telemetry_does_not_take_are_not_decoded(monkeypatch) -> None:
+    from hilmsg.loop import LoopState
+
+    cell = Cell(telemetry_rate_hz=25.0)
+    cell.ready()
+    decoded = []
+    real = LoopState.decode.__func__  # type: ignore[attr-defined]
+    monkeypatch.setattr(
+        LoopState, "decode", classmethod(lambda cls, data: decoded.append(1) or real(cls, data))
+    )
+    pub = cell.loop_bus.publisher(cell.keys.loop_state, LoopState)
+    for i in range(250):  # one second at 250 Hz
+        pub.put(loop_state(i, t=i / 250))
+        cell.clock.advance(1 / 250)
+    samples = cell.service.telemetry_since(0)
+    assert 24 <= len(samples) <= 26
+    assert len(decoded) == len(samples)  # one decode per sample taken, none for the rest
+    bad = b"\x48\x00\x00\x00"  # a LoopState that does not decode: counted, not taken
+    cell.clock.advance(1.0)
+    cell.loop_bus.deliver(cell.keys.loop_state, bad)
+    assert cell.service.decode_errors == 1 and len(cell.service.telemetry_since(0)) == len(samples)
