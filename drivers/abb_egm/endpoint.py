@@ -236,17 +236,27 @@ class EgmEndpoint:
         poller.register(self._wake_r, select.POLLIN)
         self._more = select.poll()
         self._more.register(sock.fileno(), select.POLLIN)
+        sock_fd, wake_fd = sock.fileno(), self._wake_r
         try:
             while not self._stop.is_set():
                 # A queued datagram is answered before the application's new work is taken
                 # in: the reply goes out with what was ready when it arrived.
+                woken = False
                 if self.spin_ns and self._spin(sock):
                     pass
-                elif not poller.poll(50):
-                    self.handler.idle(self.clock())
                 else:
-                    self._serve(sock)
-                if self._notified:
+                    events = poller.poll(50)
+                    if not events:
+                        self.handler.idle(self.clock())
+                    for fd, _ev in events:
+                        if fd == sock_fd:
+                            self._serve(sock)
+                        elif fd == wake_fd:
+                            woken = True
+                # The pipe is drained whenever it is readable, not only when the flag says
+                # so: a notify() whose byte lands after the flag was cleared would otherwise
+                # leave it readable, and poll() returning at once, until the next notify.
+                if woken or self._notified:
                     self._wake()
         except BaseException as exc:  # the thread must say why it died
             self.error = exc
@@ -271,7 +281,10 @@ class EgmEndpoint:
             fds = [sock.fileno(), self._wake_r]
             readable, _, _ = select.select(fds, [], [], (start - now) * 1e-9)
             if readable:
-                self._serve(sock)
+                if fds[0] in readable:
+                    self._serve(sock)
+                if fds[1] in readable:
+                    self._wake()
                 return True
         while self.clock() < end and not self._stop.is_set():
             if self._serve(sock):

@@ -1,5 +1,8 @@
 """Driver configuration, lifecycle order and the optional busy-wait, over loopback."""
 
+import os
+import select
+
 import pytest
 
 from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
@@ -56,3 +59,21 @@ def test_busy_wait_mode_answers_every_datagram():
         finally:
             feeder.stop()
         assert end.missed_replies - start.missed_replies <= 0.25 * (end.sent - start.sent)
+
+
+@pytest.mark.parametrize("spin_s", [0.0, 0.0003])
+def test_a_wake_byte_that_lands_after_its_flag_is_drained(spin_s):
+    # notify() sets the flag, then writes the byte; the endpoint may clear the flag and read
+    # the pipe in between. The byte left behind must not keep poll() returning at once (the
+    # thread busy-looped until the next notify; for ever when none came).
+    d = EgmDriver(EgmDriverConfig(port=0, spin_s=spin_s))
+    d.configure()
+    try:
+        ep = d.endpoint
+        wait_for(lambda: ep.running, 1.0, "the endpoint thread")
+        os.write(ep._wake_w, b"w")  # the byte of a notify whose flag is already cleared
+        wait_for(
+            lambda: not select.select([ep._wake_r], [], [], 0)[0], 1.0, "the wake pipe drained"
+        )
+    finally:
+        d.close()
