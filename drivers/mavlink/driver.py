@@ -7,7 +7,7 @@
           └──────── TIMESYNC, HEARTBEAT, ◄───────┘
                     SET_MESSAGE_INTERVAL
 
-One reader thread waits on the link with ``select`` (at most 20 ms, so the
+One reader thread waits on the link with ``poll`` (at most 20 ms, so the
 periodic duties keep their rhythm), stamps each read with
 ``time.monotonic_ns()`` the moment it returns, feeds the session, publishes
 the samples and sends what the session wants sent.
@@ -66,6 +66,7 @@ _STREAM_TYPES: dict[str, type[Any]] = {
     "landing_target": LandingTargetFix,
 }
 _SELECT_S = 0.02
+_SELECT_MS = round(_SELECT_S * 1e3)
 _STATE_CHECK_NS = 20_000_000
 DEVICE = "mavlink"
 
@@ -101,6 +102,7 @@ class MavlinkDriver:
         self._link_pub: Publisher[MavlinkLinkStatus] | None = None
         self._health_pub: Publisher[DeviceHealth] | None = None
         self._thread: threading.Thread | None = None
+        self._poller: tuple[Any, select.poll] | None = None  # the link, registered once
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.last_health: DeviceHealth | None = None
@@ -215,7 +217,7 @@ class MavlinkDriver:
                 elif now >= next_check:
                     # A change of state is published at once, not at the next period.
                     next_check = now + _STATE_CHECK_NS
-                    if session.health_state(now)[0] != last_state:
+                    if session.health_state(now, detail=False)[0] != last_state:
                         last_state = self._publish_health(now)
                         next_health = now + int(cfg.health_period_s * 1e9)
                 if now >= next_status:
@@ -229,12 +231,24 @@ class MavlinkDriver:
                 self._publish_health(self._clock())
 
     def _read_once(self, link: Any, session: MavlinkSession) -> None:
+        poller = self._poller
+        if poller is None or poller[0] is not link:
+            try:
+                p = select.poll()
+                p.register(link.fileno(), select.POLLIN)
+            except (OSError, ValueError) as exc:
+                self._link_failed(session, f"link {link.description} failed: {exc}")
+                return
+            self._poller = poller = (link, p)
         try:
-            ready, _, _ = select.select([link], [], [], _SELECT_S)
+            ready = poller[1].poll(_SELECT_MS)
         except (OSError, ValueError) as exc:
             self._link_failed(session, f"link {link.description} failed: {exc}")
             return
         if not ready:
+            return
+        if ready[0][1] & select.POLLNVAL:  # closed under us (select() raised here)
+            self._link_failed(session, f"link {link.description} failed: not open")
             return
         for _ in range(64):  # drain what is queued, then do the periodic duties
             try:

@@ -414,8 +414,10 @@ class MavlinkSession:
             tx_msgs=self.tx_msgs,
         )
 
-    def health_state(self, now_ns: int) -> tuple[HealthState, str]:
-        """The device's state and the reason a person needs."""
+    def health_state(self, now_ns: int, detail: bool = True) -> tuple[HealthState, str]:
+        """The device's state and the reason a person needs (``detail=False``: no per-stream
+        rates in an OK detail: the driver's frequent check for a change of state needs the
+        state only, and the rates sort every stream's window)."""
         if self.link_error:
             return HealthState.FAULT, self.link_error
         age = self.heartbeat_age_s(now_ns)
@@ -438,6 +440,8 @@ class MavlinkSession:
             problems.append("clock not aligned")
         if problems:
             return HealthState.DEGRADED, "; ".join(problems)
+        if not detail:
+            return HealthState.OK, ""
         rates = ", ".join(
             f"{m.spec.name} {m.periods.rate_hz:.0f} Hz"
             for m in self.streams.values()

@@ -225,6 +225,21 @@ def test_a_silent_required_stream_is_stale_and_degrades_the_device():
     assert rig.session.health_state(rig.now())[0] == HealthState.OK
 
 
+def test_the_state_alone_is_the_states_of_the_full_health():
+    # The driver checks for a change of state every 20 ms without the per-stream rates
+    # (each sorts its window): the same state, whatever the link does.
+    rig = Rig().run(1.0)
+    for change in (None, "baro", "heartbeat"):
+        if change is not None:
+            rig.core.set_stream_enabled(change, False)
+        for _ in range(8):
+            rig.run(0.5)
+            full, detail = rig.session.health_state(rig.now())
+            state, short = rig.session.health_state(rig.now(), detail=False)
+            assert state == full
+            assert short == ("" if full == HealthState.OK else detail)
+
+
 def test_heartbeat_loss_is_offline():
     rig = Rig().run(1.05)  # heartbeats at 0 and 1 s
     rig.core.set_stream_enabled("heartbeat", False)
