@@ -205,8 +205,9 @@ def test_no_subscription_and_no_traffic_while_not_recording(tmp_path: Path) -> N
 
 
 def test_every_compiled_encoder_writes_what_to_json_writes() -> None:
-    """Bus bytes → JSON per type, against decode_any + to_json, with every kind of field,
-    non-finite floats, odd strings; and payloads the codec refuses stay refused."""
+    """Bus bytes → JSON per type, byte for byte against decode_any + to_json, with every kind
+    of field, floats of every magnitude and non-finite ones, strings that look like numbers;
+    and payloads the codec refuses stay refused."""
     import dataclasses
     import enum
     import math
@@ -230,9 +231,13 @@ def test_every_compiled_encoder_writes_what_to_json_writes() -> None:
         if hint is float:
             if odd and rng.random() < 0.2:
                 return rng.choice([math.nan, math.inf, -math.inf])
-            return rng.uniform(-1e6, 1e6) * rng.choice([1.0, 1e-9, 1e9])
+            # Every magnitude: the spellings of small and large numbers differ most.
+            return rng.uniform(-1e6, 1e6) * 10.0 ** rng.randint(-26, 12)
         if hint is str:
-            return rng.choice(["", "abc", 'a "quote"\\n', "ümlaut ✓", "NaN", "Infinity"])
+            return rng.choice(
+                ["", "abc", 'a "quote"\\n', "ümlaut ✓", "NaN", "Infinity", "x=0.00001,",
+                 "time-1", "þ-5", "1e-7"]
+            )  # fmt: skip
         if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
             return tuple(value(float, odd) for _ in range(rng.randint(0, 5)))
         if origin is tuple:
@@ -241,7 +246,7 @@ def test_every_compiled_encoder_writes_what_to_json_writes() -> None:
 
     for cls in registered_types().values():
         hints = typing.get_type_hints(cls)
-        for k in range(100):
+        for k in range(300):
             msg = cls(**{f.name: value(hints[f.name], k % 3 == 0) for f in dataclasses.fields(cls)})
             data = msg.encode()
             got_cls, text, stamp, seq = encode_payload(data)
