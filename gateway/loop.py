@@ -446,6 +446,7 @@ class CellLoop:
         self._warmed: set[str] = set()  # flight kinds warmed up in this process
         self._state_count = 0
         self._state_phase: Phase | None = None
+        self._longest_misses = 0  # since the last arm: the flight's longest run of misses
 
         self.mode = Mode.IDLE
         self.phase = Phase.IDLE
@@ -675,6 +676,7 @@ class CellLoop:
         ]
         self._prep = (robot_q, legs, T)
         self._prep_t = 0.0
+        self._longest_misses = 0
         self.armed = True
         self.mode = Mode.PREPARE
         self.detail = f"moving to the start of '{p.scenario.name}' ({T:.1f} s)"
@@ -835,6 +837,7 @@ class CellLoop:
             maxs[i] = max(maxs[i], v)
         self._stage_cycles += 1
         self._compute_max_ns = max(self._compute_max_ns, total_ns)
+        self._longest_misses = max(self._longest_misses, self.stats.consecutive_misses)
         self._stage_last = tuple(v / 1e3 for v in laps)  # type: ignore[assignment]
 
     def _cycle_prepare(self, steps: int) -> None:
@@ -1113,8 +1116,8 @@ class CellLoop:
                 "no scenario selected" if p is None else p.check_text,
                 self.detail,
                 *self._take_stage_summary(),
-                st.max_consecutive_misses,
-                st.max_consecutive_misses * self._period_ms,
+                self._longest_misses,
+                self._longest_misses * self._period_ms,
             )
         )
 

@@ -389,6 +389,9 @@ def write_report(
     else:
         notes.append("vehicle: no loop state recorded; vehicle/deck figure skipped")
 
+    # --- the loop's time, stage by stage ------------------------------------------------------
+    _loop_timing(series, run_dir, metrics, figures, notes)
+
     # --- phases ----------------------------------------------------------------------------
     from hilmsg.mission import Phase
 
@@ -428,6 +431,59 @@ def write_report(
     report_md.write_text(_markdown(run_dir, meta, metrics, figures, notes))
     (run_dir / "report.json").write_text(json.dumps({"metadata": meta, **metrics}, indent=2))
     return ReportResult(run_dir, report_md, figures, metrics, notes)
+
+
+def _loop_timing(
+    series: dict[str, _Series],
+    run_dir: Path,
+    metrics: dict[str, Any],
+    figures: list[Path],
+    notes: list[str],
+) -> None:
+    """Per-stage time of the loop's cycles (LoopState.stage_us, each cycle) and its longest
+    run of missed deadlines (LoopStatus): where a long cycle was spent, named."""
+    import matplotlib.pyplot as plt
+
+    from hilmsg.loop import LOOP_STAGES
+
+    states = series.get("loop/state")
+    rows = [r for r in (states.rows if states else []) if "stage_us" in r]
+    if not states or len(rows) < 2:
+        notes.append("loop timing: no per-stage timing recorded; figure skipped")
+        return
+    t = np.asarray([ti for ti, r in zip(states.t, states.rows, strict=True) if "stage_us" in r])
+    stages = _vec(rows, "stage_us")  # (n, len(LOOP_STAGES)), µs
+    compute = _col(rows, "compute_us")
+    table = {
+        name: {
+            "median_us": float(np.nanmedian(stages[:, i])),
+            "p99_us": float(np.nanpercentile(stages[:, i], 99)),
+            "max_us": float(np.nanmax(stages[:, i])),
+        }
+        for i, name in enumerate(LOOP_STAGES)
+    }
+    lp = metrics.setdefault("loop", {})
+    lp["stages"] = table
+    statuses = series.get("loop/status")
+    status_rows = [r for r in (statuses.rows if statuses else []) if "longest_overrun_ms" in r]
+    if status_rows:
+        lp["longest_overrun_ms"] = max(float(r["longest_overrun_ms"]) for r in status_rows)
+        lp["max_consecutive_misses"] = max(int(r["max_consecutive_misses"]) for r in status_rows)
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
+    ax1.stackplot(t, stages.T, labels=LOOP_STAGES, linewidth=0)
+    ax1.set_ylabel("µs per cycle")
+    ax1.set_title("Loop cycle by stage (each cycle's time in each stage)")
+    ax1.legend(loc="upper left", fontsize=7, ncol=len(LOOP_STAGES))
+    ax1.grid(alpha=0.3)
+    period_us = 1e6 / 250.0
+    ax2.plot(t, compute, color="k", lw=0.6, label="cycle compute")
+    ax2.axhline(period_us, color="r", ls="--", lw=0.8, label="period (250 Hz)")
+    ax2.set_yscale("log")
+    ax2.set_ylabel("µs")
+    ax2.set_xlabel("t [s]")
+    ax2.legend(loc="upper left", fontsize=8)
+    ax2.grid(alpha=0.3, which="both")
+    _save(fig, run_dir / "loop_timing.png", figures)
 
 
 def _markdown(
@@ -491,7 +547,23 @@ def _markdown(
             ("loop compute p99", f"{lp['compute_us_p99']:.0f} µs"),
             ("loop overruns", str(lp["overruns"])),
         ]
+        if "longest_overrun_ms" in lp:
+            rows2.append(
+                (
+                    "loop longest run of missed deadlines",
+                    f"{lp['max_consecutive_misses']} ({lp['longest_overrun_ms']:.0f} ms; "
+                    "abort at loop.overrun_abort_ms)",
+                )
+            )
     lines += [f"| {a} | {b} |" for a, b in rows2]
+    stages = (lp or {}).get("stages")
+    if stages:
+        lines += ["", "## Loop cycle by stage", "", "| stage | median | p99 | max |"]
+        lines += ["|---|---|---|---|"]
+        lines += [
+            f"| {name} | {v['median_us']:.0f} µs | {v['p99_us']:.0f} µs | {v['max_us']:.0f} µs |"
+            for name, v in stages.items()
+        ]
     phases = metrics.get("phases")
     if phases:
         lines += ["", "## Phases", "", "| t [s] | phase | reason |", "|---|---|---|"]

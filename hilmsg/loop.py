@@ -74,7 +74,8 @@ class LoopStatus(Message):
     stage_us_mean: Stages = NO_STAGES
     stage_us_max: Stages = NO_STAGES
     compute_us_max: float = 0.0
-    # The longest run of consecutive missed deadlines since the loop started, in periods
-    # and in ms (the abort on overruns, loop.overrun_abort_ms, is stated in ms).
+    # The longest run of consecutive missed deadlines since the last arm (before the first:
+    # since the loop started), in periods and in ms (the abort on overruns,
+    # loop.overrun_abort_ms, is stated in ms).
     max_consecutive_misses: int = 0
     longest_overrun_ms: float = 0.0

@@ -124,7 +124,9 @@ def _record(tmp_path: Path, seconds: float = 4.0) -> Path:
                 fk_valid=True,
             )
         )
-        pubs["state"].put(replace(loop_state(i, phase=phase, t=t), stamp_ns=stamp))
+        # Every cycle's stages; one long cycle, spent in the IK.
+        stages = (10.0, 0.0, 20.0, 5.0, 3000.0 if i == 400 else 30.0, 15.0, 8.0)
+        pubs["state"].put(replace(loop_state(i, phase=phase, t=t), stamp_ns=stamp, stage_us=stages))
     rec.close()
     return run_dir
 
@@ -143,6 +145,7 @@ def test_report_on_a_synthetic_run(tmp_path: Path) -> None:
     names = sorted(f.name for f in result.figures)
     assert names == [
         "deck.png",
+        "loop_timing.png",
         "phases.png",
         "robot_difference.png",
         "robot_joints.png",
@@ -162,7 +165,11 @@ def test_report_on_a_synthetic_run(tmp_path: Path) -> None:
     assert d["heave_diff_rms_m"] == pytest.approx(0.05 * 1.5 * DECK_LAG / math.sqrt(2), rel=0.15)
     assert result.metrics["touchdown_t_s"] == pytest.approx(3.5, abs=0.01)
     assert [p["phase"] for p in result.metrics["phases"]] == ["SEARCH", "APPROACH", "TOUCHDOWN"]
+    stages = result.metrics["loop"]["stages"]
+    assert stages["ik"]["max_us"] == 3000.0 and stages["ik"]["median_us"] == 30.0
+    assert stages["inputs"]["median_us"] == 10.0
     md = result.report_md.read_text()
+    assert "| ik | 30 µs | 30 µs | 3000 µs |" in md
     assert "robot lag (calculated → executed) | 20 ms" in md
     assert "![robot_xyz](robot_xyz.png)" in md
     assert json.loads((run_dir / "report.json").read_text())["robot"]["lag_s"] == r["lag_s"]
