@@ -573,11 +573,16 @@ class EmulatedRobot:
             return None
         cur = self._ref
         if self.config.mode == "joint":
-            if pl.joints_rad is None:
+            j = pl.joints_rad
+            if j is None:
                 return None
-            ref = (*pad(pl.joints_rad, 6, cur), pl.external[0] if pl.external else cur[6])
             sj = dg.speed_joints_rad_s or ()
             se = dg.speed_external or ()
+            ref: Vector
+            if len(j) == 6 and len(sj) == 6:  # what a full reply has: nothing to complete
+                ref = (*j, pl.external[0] if pl.external else cur[6])
+                return ref, (*sj, se[0] if se else 0.0)
+            ref = (*pad(j, 6, cur), pl.external[0] if pl.external else cur[6])
             v_ref = (*pad(sj, 6, (0.0,) * 6), se[0] if se else 0.0)
             return ref, v_ref
         pose = pl.pose

@@ -87,6 +87,8 @@ class RobotHeadTruth:
         self._has_track = robot.config.track is not None
         self._deck_out = np.zeros(7)
         self._deck: tuple[tuple[float, ...], tuple[Vec3, Quat]] | None = None
+        # (q, q̇, truth) of a head standing still, reused until it moves (see _sample).
+        self._rest: tuple[tuple[float, ...], tuple[float, ...], TruthState] | None = None
         self._lock = threading.Lock()
         # The sampler's time origin on the robot's clock: with it, the truth at a sample's
         # instant extrapolates the newest joint state (speed, acceleration) to that instant
@@ -120,6 +122,18 @@ class RobotHeadTruth:
             st = chain.state
             n = chain.nq
             q, qd = self._model_coords(js)
+            rest = self._rest
+            if rest is not None and rest[0] == q and qd == rest[1]:
+                # Standing still (no speed, the filtered acceleration decayed to exactly 0):
+                # the kernel would return what it returned, and keep its state as it is.
+                self._last = js
+                head = rest[2]
+                if not deck:
+                    return head
+                p_WD, q_WD = self._deck_pose()
+                if (p_WD, q_WD) == (head.p_WD_m, head.q_WD):
+                    return head
+                return replace(head, p_WD_m=p_WD, q_WD=q_WD)
             st[0, :n] = q
             st[1, :n] = qd
             last = self._last
@@ -140,7 +154,7 @@ class RobotHeadTruth:
             params[3] = 1.0 if new else 0.0
             v = chain.evaluate().tolist()
             p_WD, q_WD = self._deck_pose() if deck or self._deck is None else self._deck[1]
-            return TruthState(
+            out = TruthState(
                 p_WH_m=(v[0], v[1], v[2]),
                 v_WH_mps=(v[3], v[4], v[5]),
                 a_WH_mps2=(v[6], v[7], v[8]),
@@ -149,6 +163,16 @@ class RobotHeadTruth:
                 p_WD_m=p_WD,
                 q_WD=q_WD,
             )
+            still = not any(qd) and not st[3, :n].any()
+            if still and st[2, :n].any():
+                # The filter decays geometrically and sticks at the smallest subnormal
+                # (5e-324: k·qdd rounds to 0): below 1e-300 m/s² it is 0, and made so.
+                if np.abs(st[2, :n]).max() < 1e-300:
+                    st[2, :n] = 0.0
+                else:
+                    still = False
+            self._rest = (q, qd, out) if still else None
+            return out
 
     def _deck_pose(self) -> tuple[Vec3, Quat]:
         plat = self._platform()

@@ -398,14 +398,14 @@ class StewartControllerCore:
     # ------------------------------------------------------------------ outputs
     @property
     def faults(self) -> int:
-        end = StewartFault.END_STOP if any(self.legs.at_end_stop) else 0
-        return int(self._latched | self._transient | end)
+        end = _END_STOP if any(self.legs.at_end_stop) else 0
+        return int(self._latched) | int(self._transient) | end  # ints: IntFlag's | is slow
 
     def measured_lengths(self) -> Joints6:
         if self.p.noise_m > 0.0:
             n = self.p.noise_m
             return as_joints6([x + self._rng.gauss(0.0, n) for x in self.legs.lengths_m])
-        return as_joints6(self.legs.lengths_m)
+        return _joints6(self.legs.lengths_m)
 
     @property
     def has_peer(self) -> bool:
@@ -425,7 +425,7 @@ class StewartControllerCore:
             echo_stamp_ns=None if last is None else last.stamp_ns,
             rx_errors=self.counters.rx_errors,
             lengths_m=self.measured_lengths(),
-            speeds_mps=as_joints6(self.legs.speeds_mps),
+            speeds_mps=_joints6(self.legs.speeds_mps),
         )
         self._fb_seq = (self._fb_seq + 1) % 2**32
         self._transient = 0
@@ -434,6 +434,15 @@ class StewartControllerCore:
 
 
 _PARKING = StewartState.PARKING
+_END_STOP = int(StewartFault.END_STOP)
+
+
+def _joints6(values: list[float]) -> Joints6:
+    """``as_joints6`` of the legs' own six floats, without the trip through numpy."""
+    a, b, c, d, e, f = values
+    return (float(a), float(b), float(c), float(d), float(e), float(f))
+
+
 _warm = False
 
 

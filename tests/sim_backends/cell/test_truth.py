@@ -194,3 +194,25 @@ def test_the_devices_report_their_changes_from_their_own_threads() -> None:
     plat._observe(lambda what, value: got.append((what, value)))
     plat._observe(lambda what, value: got.append((what, value)))
     assert got == [("stewart", "PARKED"), ("stewart legs", "at_rest")]
+
+
+def test_a_head_at_rest_is_not_recomputed_and_stays_pinocchios(geom) -> None:
+    """Once still (the filtered acceleration has decayed to exactly 0), the truth is reused:
+    the same as computing it again."""
+    state = {"js": None}
+    plat = StewartEmulator()
+    truth = RobotHeadTruth(geom.robot, geom.mapping.X_CP, lambda: state["js"], plat.truth,
+                           origin_ns=lambda: 0)  # fmt: skip
+    ref = ReferenceTruth(geom.robot, lambda: state["js"], origin_ns=lambda: 0)
+    q = (-1.6, -0.2, 0.6, 0.3, 1.1, 1.4)
+    for k in range(3000):  # it stops moving at k = 20
+        qd = (0.05,) * 6 if k < 20 else (0.0,) * 6
+        state["js"] = JointState(k * 4_000_000, q, 3.9, qd, 0.0, q, 3.9)
+        t = (k * 4_000_000 + 1_000_000) * 1e-9
+        got = truth.sample(t) if k % 2 else truth.sample_head(t)
+        assert _flat(got) == pytest.approx(ref.sample(t), abs=1e-12)
+    assert truth._rest is not None  # the last samples were reused
+    moved = (q[0] + 0.01, *q[1:])
+    state["js"] = JointState(3000 * 4_000_000, moved, 3.9, (0.0,) * 6, 0.0, moved, 3.9)
+    t = 3000 * 4e-3 + 1e-3
+    assert _flat(truth.sample(t)) == pytest.approx(ref.sample(t), abs=1e-12)

@@ -96,7 +96,12 @@ def test_corrupt_and_foreign_commands_are_refused(emu, client):
     raw[30] ^= 0x10
     client.send(raw=bytes(raw))
     wait_until(lambda: emu.stats().rx_errors == 1, what="the CRC error to be counted")
-    assert client.feedback().rx_errors == 1
+    counted_us = time.monotonic_ns() // 1000
+    fb = client.feedback()
+    while fb.stamp_ns // 1000 < counted_us:  # already on its way before the count
+        assert fb.rx_errors in (0, 1)
+        fb = client.feedback()
+    assert fb.rx_errors == 1  # every feedback from the count on reports it
     other = Client(emu)
     try:
         emu.allow_only(client.sock.getsockname())
