@@ -25,6 +25,7 @@ non-finite values with :class:`~hilmsg.errors.SafetyError`: nothing is sent.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 from itertools import repeat
 from operator import mul
@@ -167,6 +168,29 @@ def _varint(n: int) -> bytes:
     return bytes(out)
 
 
+# proto2 repeated doubles go unpacked: tag 0x09 (field 1, 64-bit) before each value. An
+# EgmJoints of n values is one struct call; its length 9n fits a one-byte varint (n <= 6).
+_JOINTS_PACK = {n: struct.Struct("<" + "Bd" * n).pack for n in (1, 6)}
+_TAG_DOUBLE = 0x09
+
+
+def _joints_wire(field_tag: int, values: Sequence[float]) -> bytes:
+    """A length-delimited ``EgmJoints`` field (``field_tag``) holding ``values`` as they are."""
+    n = len(values)
+    args: list[float] = [_TAG_DOUBLE] * (2 * n)
+    args[1::2] = values
+    return bytes((field_tag, 9 * n)) + _JOINTS_PACK[n](*args)
+
+
+# The full joint-mode reply body: planned {joints ×6, externalJoints ×1}, speedRef {the same}.
+# Field tags and lengths are fixed; the 14 doubles fill the ``0.0`` slots.
+_FULL_BODY_ARGS: list[float] = [
+    0x12, 67, 0x0A, 54, *([_TAG_DOUBLE, 0.0] * 6), 0x1A, 9, _TAG_DOUBLE, 0.0,
+    0x1A, 67, 0x0A, 54, *([_TAG_DOUBLE, 0.0] * 6), 0x1A, 9, _TAG_DOUBLE, 0.0,
+]  # fmt: skip
+_FULL_BODY_PACK = struct.Struct("<BBBB" + "Bd" * 6 + "BBBd" + "BBBB" + "Bd" * 6 + "BBBd").pack
+
+
 def _rapid_data(msg: Any, field: str) -> tuple[bool | None, tuple[float, ...]]:
     """``digVal`` and ``dnum`` of an ``EgmRAPIDdata`` field, if present."""
     if not msg.HasField(field):
@@ -273,7 +297,15 @@ class EgmCodec:
     def complete_robot(self, data: bytes, fast: RobotDatagram) -> RobotDatagram:
         """Validate the rest of ``data`` (decoded by :meth:`decode_robot_fast` into ``fast``)."""
         msg, old = self._parse_robot(data)
-        fb = self._axes(msg.feedBack, "feedBack") if msg.HasField("feedBack") else None
+        fb = None
+        if msg.HasField("feedBack"):
+            # The joints (and with fast_pose the pose) were validated by decode_robot_fast.
+            partial = fast.feedback
+            fb = (
+                self._axes(msg.feedBack, "feedBack")
+                if partial is None
+                else self._axes(msg.feedBack, "feedBack", partial=partial)
+            )
         pl = self._axes(msg.planned, "planned") if msg.HasField("planned") else None
         force: tuple[float, ...] | None = None
         force_active: bool | None = None
@@ -382,17 +414,25 @@ class EgmCodec:
         self._parsed = (data, msg, old)
         return msg, old
 
-    def _axes(self, m: Any, what: str, full: bool = True) -> Axes:
-        joints = None
-        if m.HasField("joints"):
-            joints_deg = _values(m.joints.joints, f"{what}.joints", MAX_ROTARY_DEG)
-            joints = tuple(map(mul, joints_deg, repeat(_DEG)))
-        ext = None
-        if m.HasField("externalJoints"):
-            ext = self._ext_from_wire(m.externalJoints.joints, f"{what}.externalJoints")
-        pose = None
-        if (full or self.fast_pose) and m.HasField("cartesian"):
-            pose = self._pose(m.cartesian, f"{what}.cartesian")
+    def _axes(self, m: Any, what: str, full: bool = True, partial: Axes | None = None) -> Axes:
+        """``partial``: this message's axes as ``full=False`` decoded them (only the rest is
+        validated now)."""
+        if partial is not None:
+            joints, ext = partial.joints_rad, partial.external
+            pose = partial.pose
+            if not self.fast_pose and m.HasField("cartesian"):
+                pose = self._pose(m.cartesian, f"{what}.cartesian")
+        else:
+            joints = None
+            if m.HasField("joints"):
+                joints_deg = _values(m.joints.joints, f"{what}.joints", MAX_ROTARY_DEG)
+                joints = tuple(map(mul, joints_deg, repeat(_DEG)))
+            ext = None
+            if m.HasField("externalJoints"):
+                ext = self._ext_from_wire(m.externalJoints.joints, f"{what}.externalJoints")
+            pose = None
+            if (full or self.fast_pose) and m.HasField("cartesian"):
+                pose = self._pose(m.cartesian, f"{what}.cartesian")
         if not full:
             return Axes(joints, ext, pose)
         clock = None
@@ -521,6 +561,14 @@ class EgmCodec:
         """Everything of a joint-mode ``EgmSensor`` but its header (see :meth:`sensor_header`)."""
         _finite_out(joints_rad, "planned.joints")
         _finite_out(external, "planned.externalJoints")
+        if (
+            len(joints_rad) == 6
+            and len(external) <= 1
+            and (speed_rad_s is None or len(speed_rad_s) == 6)
+            and (speed_external is None or len(speed_external) == 1)
+            and not rapid_dnum
+        ):
+            return self._joints_body_fast(joints_rad, external, speed_rad_s, speed_external)
         m = self._sensor
         m.Clear()
         m.planned.joints.joints.extend(map(mul, joints_rad, repeat(_RAD)))
@@ -540,6 +588,42 @@ class EgmCodec:
                     raise SafetyError("RAPIDtoRobot.dnum: non-finite value; nothing sent")
             m.RAPIDtoRobot.dnum.extend(rapid_dnum)
         out: bytes = m.SerializeToString()
+        return out
+
+    def _joints_body_fast(
+        self,
+        joints_rad: Sequence[float],
+        external: Sequence[float],
+        speed_rad_s: Sequence[float] | None,
+        speed_external: Sequence[float] | None,
+    ) -> bytes:
+        """The bytes protobuf writes for this cell's reply (six joints, at most one external
+        axis, no RAPID data), written directly: fields in number order, doubles unpacked.
+        The same bytes as the message path (tests compare them), in one struct call for
+        the full reply (joints, track, their speeds)."""
+        joints = [v * _RAD for v in joints_rad]
+        if speed_rad_s is not None and speed_external is not None and len(external) == 1:
+            _finite_out(speed_rad_s, "speedRef.joints")
+            _finite_out(speed_external, "speedRef.externalJoints")
+            args = _FULL_BODY_ARGS.copy()
+            args[5:17:2] = joints
+            args[19] = self._ext_to_wire(external)[0]
+            args[25:37:2] = [v * _RAD for v in speed_rad_s]
+            args[39] = self._ext_to_wire(speed_external)[0]
+            return _FULL_BODY_PACK(*args)
+        planned = _joints_wire(0x0A, joints)
+        if external:
+            planned += _joints_wire(0x1A, self._ext_to_wire(external))
+        out = bytes((0x12, len(planned))) + planned
+        if speed_rad_s is not None or speed_external is not None:
+            speed = b""
+            if speed_rad_s is not None:
+                _finite_out(speed_rad_s, "speedRef.joints")
+                speed = _joints_wire(0x0A, [v * _RAD for v in speed_rad_s])
+            if speed_external is not None:
+                _finite_out(speed_external, "speedRef.externalJoints")
+                speed += _joints_wire(0x1A, self._ext_to_wire(speed_external))
+            out += bytes((0x1A, len(speed))) + speed
         return out
 
     def encode_sensor_pose(

@@ -267,3 +267,66 @@ def test_the_force_schema_is_remembered_and_switched_both_ways():
         back = c.decode_robot(data)
         assert back.old_force_schema == is_old
         assert back.force == (1.0, 2.0, 3.0, 0.0, 0.0, 0.0)
+
+
+def _message_path_body(c, joints, external, speed, speed_external):
+    """What protobuf itself writes for a joint-mode reply body (the path before the fast one)."""
+    m = c._sensor
+    m.Clear()
+    m.planned.joints.joints.extend(v * (180.0 / math.pi) for v in joints)
+    if external:
+        m.planned.externalJoints.joints.extend(c._ext_to_wire(external))
+    if speed is not None:
+        m.speedRef.joints.joints.extend(v * (180.0 / math.pi) for v in speed)
+    if speed_external is not None:
+        m.speedRef.externalJoints.joints.extend(c._ext_to_wire(speed_external))
+    return m.SerializeToString()
+
+
+wire_value = st.one_of(
+    st.floats(-7.0, 7.0), st.sampled_from([0.0, -0.0, 5e-324, 1e-300, 3e5, -3e5])
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(wire_value, min_size=6, max_size=6),
+    st.lists(wire_value, max_size=1),
+    st.one_of(st.none(), st.lists(wire_value, min_size=6, max_size=6)),
+    st.one_of(st.none(), st.lists(wire_value, min_size=1, max_size=1)),
+    st.booleans(),
+)
+def test_the_direct_joint_body_is_byte_for_byte_protobufs(q, ext, qd, ext_d, linear):
+    c = EgmCodec(linear_external=(linear,))
+    fast = c.encode_sensor_joints_body(q, tuple(ext), qd, ext_d)
+    assert fast == _message_path_body(c, q, tuple(ext), qd, ext_d)
+    values = [*q, *ext, *(qd or ()), *(ext_d or ())]
+    if all(abs(v) <= 100.0 for v in values):  # (the decoder refuses joints beyond ±10 000°)
+        back = c.decode_sensor(c.sensor_header(1, 4) + fast)
+        assert back.planned.joints_rad == pytest.approx(tuple(q), rel=1e-12, abs=1e-300)
+
+
+def test_the_direct_joint_body_refuses_non_finite_speeds():
+    with pytest.raises(SafetyError, match=r"speedRef\.joints"):
+        codec.encode_sensor_joints_body((0.0,) * 6, (1.0,), (math.nan,) + (0.0,) * 5, (0.0,))
+    with pytest.raises(SafetyError, match=r"speedRef\.externalJoints"):
+        codec.encode_sensor_joints_body((0.0,) * 6, (1.0,), (0.0,) * 6, (math.inf,))
+
+
+def test_joint_mode_validates_the_feedback_pose_on_completion():
+    # A joint-mode codec leaves feedBack.cartesian out of the fast part (a reply needs the
+    # joints only); completing the datagram validates it, and the joints are not decoded
+    # twice: the completed feedback is the fast part's with the pose and clocks added.
+    joint = EgmCodec(fast_pose=False)
+    m = _robot_msg()
+    m.feedBack.cartesian.orient.u0 = 0.9
+    data = m.SerializeToString()
+    fast = joint.decode_robot_fast(data)
+    assert fast.feedback is not None and fast.feedback.pose is None
+    with pytest.raises(DecodeError, match=r"feedBack\.cartesian\.orient: quaternion norm"):
+        joint.complete_robot(data, fast)
+    good = _robot_msg().SerializeToString()
+    fast = joint.decode_robot_fast(good)
+    full = joint.complete_robot(good, fast)
+    assert full.feedback.joints_rad is fast.feedback.joints_rad
+    assert full.feedback == EgmCodec(fast_pose=True).decode_robot(good).feedback
