@@ -29,7 +29,15 @@ too, so an ordinary process preempting it cannot delay a reply.
 
 Feedback (:class:`~hilmsg.robot.RobotFeedback`) is kept as the newest value and
 handed to ``on_feedback`` on a separate dispatcher thread (newest first, older
-ones dropped and counted), so a slow consumer never delays a reply.
+ones dropped and counted), so a slow consumer never delays a reply; or, with
+``feedback_inline`` (the bus node: a Zenoh put, which drops rather than waits),
+on the endpoint thread itself right after the reply has left, which saves the
+dispatcher's wake-up every cycle.
+
+Feedback rate: one per datagram while the driver streams, ramps or stops (the
+loop's phase lock, the head's attitude interpolation and the recording use every
+one). While it holds, at most one per ``hold_feedback_period_s`` (50 Hz), and at
+once whenever the phase, the hold reason, the session or a robot state changes.
 """
 
 from __future__ import annotations
@@ -45,7 +53,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 from drivers.abb_egm.codec import EgmCodec, Pose, RobotDatagram
 from drivers.abb_egm.endpoint import EgmEndpoint
@@ -57,6 +65,7 @@ from drivers.abb_egm.streamer import (
     JointStreamer,
     Phase,
     PoseStreamer,
+    QuickPlan,
     Setpoint,
     StreamerConfig,
 )
@@ -99,6 +108,10 @@ class EgmDriverConfig:
     offline_after_s: float = 0.5
     reply_deadline_s: float = 0.001
     health_period_s: float = 0.5
+    # While the driver holds (nothing streamed), feedback at most this often, and at once on
+    # any change of phase, hold reason, session or robot state; 0: one per datagram.
+    # At 0.02 (50 Hz) it stays well inside the loop's 0.1 s staleness check before arming.
+    hold_feedback_period_s: float = 0.02
     rt_priority: int = 0  # SCHED_FIFO priority of the endpoint thread (0: normal); helpers below
     # Busy-wait this long either side of the next expected datagram (0: sleep in poll). Cuts
     # the thread's wake-up from the reply latency for up to 2 × spin_s of CPU per cycle.
@@ -121,6 +134,10 @@ class EgmDriverConfig:
             raise ConfigError(f"sample_rate {self.sample_rate}: 1..100 (× 4 ms)")
         if self.offline_after_s <= 0 or self.health_period_s <= 0:
             raise ConfigError("offline_after_s and health_period_s must be > 0")
+        if not 0.0 <= self.hold_feedback_period_s <= 0.02:
+            raise ConfigError(
+                f"hold_feedback_period_s {self.hold_feedback_period_s}: 0 .. 0.02 (50 Hz at least)"
+            )
 
     @property
     def cycle_s(self) -> float:
@@ -173,6 +190,21 @@ class LinkStats:
     target_decode_errors: int
 
 
+class _Prepared(NamedTuple):
+    """The reply to the next datagram, decided and encoded ahead of it (joint mode)."""
+
+    expected_ns: int  # the instant it is for: the datagram's expected arrival
+    target: Setpoint | None  # the newest target it was decided with (by identity)
+    enabled: bool
+    plan: QuickPlan
+    body: bytes  # everything but the header
+
+
+# A prepared reply is sent only to a datagram this close to its expected arrival; one
+# further off is decided at its arrival, as before.
+PREPARED_TOLERANCE_S = 0.0005
+
+
 class EgmDriver:
     """ABB EGM sensor-side driver for one robot controller (joint or pose mode)."""
 
@@ -181,7 +213,10 @@ class EgmDriver:
         config: EgmDriverConfig | None = None,
         on_feedback: Callable[[RobotFeedback], None] | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
+        feedback_inline: bool = False,
     ) -> None:
+        """``feedback_inline``: call ``on_feedback`` on the endpoint thread right after each
+        reply (it must never block: a Zenoh put) instead of on a dispatcher thread."""
         self.config = cfg = config or EgmDriverConfig()
         self.clock = clock
         self._target: Setpoint | None = None  # the newest checked target
@@ -191,7 +226,26 @@ class EgmDriver:
         self._submit_lock = threading.Lock()
         self._submit_codec = EgmCodec(linear_external=(True,) if cfg.has_track else ())
         self._hold_body: tuple[tuple[float, ...], bytes] | None = None
+        # A target's own encoding is streamed only when the command is the target unchanged:
+        # never with speed feed-forward, which advances every target by its age.
+        scfg = cfg.streamer_config()
+        self._preencode = cfg.mode == "joint" and (
+            not cfg.speed_feedforward or scfg.extrapolate_s <= 0.0
+        )
         self._on_feedback = on_feedback
+        self._feedback_inline = feedback_inline and on_feedback is not None
+        self._prepared: _Prepared | None = None
+        self._prepared_tol_ns = int(PREPARED_TOLERANCE_S * 1e9)
+        self._stale_ns = int(cfg.streamer_config().stale_after_s * 1e9)  # as the streamer's
+        self.prepared_replies = 0  # datagrams answered with the reply decided ahead
+        self._hold_fb_ns = int(cfg.hold_feedback_period_s * 1e9)
+        # Half a robot cycle early: the datagram nearest the period's end publishes.
+        self._hold_fb_due_ns = max(0, self._hold_fb_ns - int(cfg.cycle_s * 0.5e9))
+        self._last_fb_ns = -(2**62)
+        self._fb_state: tuple[object, ...] = ()
+        self.feedback_skipped = 0  # datagrams answered while holding without a feedback
+        self.feedback_errors = 0  # inline on_feedback calls that raised
+        self._fb_error_logged_ns = -(2**62)
         profile = None if cfg.robotware == "auto" else Profile(cfg.robotware)
         self.codec = EgmCodec(
             linear_external=(True,) if cfg.has_track else (),
@@ -262,7 +316,7 @@ class EgmDriver:
             gc.freeze()
             gc.disable()
         self._stop.clear()
-        if self._on_feedback is not None:
+        if self._on_feedback is not None and not self._feedback_inline:
             self._dispatcher = threading.Thread(
                 target=self._dispatch, name="egm-feedback", daemon=True
             )
@@ -384,10 +438,12 @@ class EgmDriver:
             if sp is None:
                 return
             sp = self.streamer.check(sp)
-            if not sp.refusal and not sp.hold and self.config.mode == "joint":
+            if not sp.refusal and not sp.hold and self._preencode:
                 # Encoded now, off the reply path: streamed as is, only a header is added.
                 sp = sp._replace(wire=self._joint_body(self._submit_codec, sp.x, sp.xd))
             self._target = sp
+        if self.endpoint.running:
+            self.prepare()
 
     @property
     def feedback(self) -> RobotFeedback | None:
@@ -404,6 +460,67 @@ class EgmDriver:
         return self.streamer.phase
 
     # --- endpoint handler (endpoint thread) ----------------------------------------------------
+    def prepare(self) -> None:
+        """Decide and encode the reply to the next datagram now, for its expected arrival.
+
+        Joint mode, steady cycles only (what :meth:`reply_quick` answers from the target
+        alone): the streamer's :meth:`~drivers.abb_egm.streamer.JointStreamer.plan_quick`
+        with the very checks it makes at arrival (limits, speed and acceleration of the
+        reference, the guard), for the instant the datagram is expected. Made after each
+        new target and after each reply; :meth:`reply_prepared` sends it only if nothing
+        it was decided from has changed by then.
+        """
+        self._prepared = None
+        last = self.link.last_rx_ns
+        if self.config.mode != "joint" or last is None:
+            return
+        expected = last + self.endpoint.cycle_ns
+        target, enabled = self._target, self._enabled
+        plan = self.streamer.plan_quick(expected, target, enabled, 1)
+        if plan is None:
+            return
+        cmd = plan.cmd
+        if cmd.phase is Phase.HOLD:
+            body = self._hold_encoded(cmd)
+        else:
+            body = self._joint_body(self.codec, cmd.x, cmd.xd)
+        self._prepared = _Prepared(expected, target, enabled, plan, body)
+
+    def reply_prepared(self, seqno: int, mci: MciState, rx_ns: int) -> bytes | None:
+        """The prepared reply, if this datagram is the steady one it was decided for: the
+        next seqno of the session, no motion start, within ``PREPARED_TOLERANCE_S`` of the
+        expected instant, and the target, the activation and the streamer unchanged since;
+        with the staleness of the target judged at this arrival. None: decide as before.
+        """
+        prep = self._prepared
+        if (
+            prep is None
+            or prep.target is not self._target
+            or prep.enabled != self._enabled
+            or prep.plan.generation != self.streamer.generation
+            or abs(rx_ns - prep.expected_ns) > self._prepared_tol_ns
+            or not self.link.steady(seqno, mci)
+        ):
+            return None
+        cmd = prep.plan.cmd
+        if cmd.phase is Phase.STREAM:
+            cur = prep.plan.current
+            if cur is None or rx_ns - cur.rx_ns > self._stale_ns:
+                return None  # stale by now: decided at arrival (a stop)
+        elif prep.enabled and self.streamer.why(rx_ns, prep.plan) != cmd.reason:
+            return None  # would ramp in now, or holds for another reason: decided at arrival
+        return self.link.sensor_header(rx_ns) + prep.body
+
+    def commit_prepared(self, arrival: Arrival, rx_ns: int) -> None:
+        """The prepared reply went out for this (steady) datagram: the streamer's state."""
+        prep = self._prepared
+        assert prep is not None
+        self._prepared = None
+        self.streamer.apply(prep.plan)
+        self._cmd = prep.plan.cmd
+        self._cmd_target = prep.target
+        self.prepared_replies += 1
+
     def reply_quick(self, arrival: Arrival, rx_ns: int) -> bytes | None:
         if arrival.kind == "session" or arrival.motion_start:
             return None  # the streamer restarts from the measured position
@@ -449,6 +566,13 @@ class EgmDriver:
             xd[6:7] if (xd is not None and track) else None,
         )
 
+    def _hold_encoded(self, cmd: Command) -> bytes:
+        """The body of a HOLD command (joint mode), encoded once per hold position."""
+        x = cmd.x
+        if self._hold_body is None or self._hold_body[0] is not x:
+            self._hold_body = (x, self._joint_body(self.codec, x, cmd.xd))
+        return self._hold_body[1]
+
     def _encode(self, cmd: Command, rx_ns: int) -> bytes:
         link = self.link
         seqno = link.next_seqno()
@@ -458,9 +582,7 @@ class EgmDriver:
         if self.config.mode == "joint":
             head = self.codec.sensor_header(seqno, tm)
             if cmd.phase is Phase.HOLD:
-                if self._hold_body is None or self._hold_body[0] is not x:
-                    self._hold_body = (x, self._joint_body(self.codec, x, xd))
-                return head + self._hold_body[1]
+                return head + self._hold_encoded(cmd)
             return head + self._joint_body(self.codec, x, xd)
         pose = Pose((x[0], x[1], x[2]), (x[3], x[4], x[5], x[6]))
         return self.codec.encode_sensor_pose(
@@ -476,13 +598,22 @@ class EgmDriver:
         self._measured(dg)  # a quick reply went out before this check: refuse the datagram now
         cmd = self._cmd
         assert cmd is not None
-        if cmd.phase is Phase.HOLD:
-            self._held.set()
+        held = cmd.phase is Phase.HOLD
+        if held is not self._held.is_set():  # only on a change: deactivate() waits on it
+            if held:
+                self._held.set()
+            else:
+                self._held.clear()
+        if self._feedback_due(dg, cmd, rx_ns):
+            self._publish_feedback(dg, cmd, rx_ns, tx_ns)
         else:
-            self._held.clear()
-        self._publish_feedback(dg, cmd, rx_ns, tx_ns)
+            self.feedback_skipped += 1
         if rx_ns >= self._next_health_ns:
             self._tick(rx_ns)
+        # The next reply, unless a target is due first (it prepares it, with itself).
+        target = self._target
+        if target is None or rx_ns - target.rx_ns > 2 * self.endpoint.cycle_ns:
+            self.prepare()
 
     def idle(self, now_ns: int) -> None:
         if now_ns >= self._next_health_ns:
@@ -528,6 +659,23 @@ class EgmDriver:
         if self.config.mode != "pose":
             return None
         return Setpoint((*t.p_RH_m, *t.q_RH, track), None, t.stamp_ns, rx_ns, t.seq, t.hold)
+
+    def _feedback_due(self, dg: RobotDatagram, cmd: Command, rx_ns: int) -> bool:
+        """Every datagram's feedback while not holding; holding, one per period, and at once
+        on a change of what a consumer acts on (phase, hold reason, session, robot states)."""
+        state = (
+            cmd.phase,
+            cmd.reason,
+            self.link.session,
+            dg.motor,
+            dg.mci,
+            dg.rapid,
+            bool(dg.convergence_met),
+        )
+        if cmd.phase is not Phase.HOLD or not self._hold_fb_ns or state != self._fb_state:
+            self._fb_state = state
+            return True
+        return rx_ns - self._last_fb_ns >= self._hold_fb_due_ns
 
     def _target_age_us(self, cmd: Command, rx_ns: int) -> float:
         """How long the target this reply streams had been at the driver (0: none)."""
@@ -581,9 +729,23 @@ class EgmDriver:
             target_stamp_ns=carried.stamp_ns if carried is not None else 0,
         )
         self._feedback = feedback
+        self._last_fb_ns = rx_ns
         self._feedback_made += 1
         if self._dispatcher is not None:
             self._feedback_event.set()
+        elif self._feedback_inline:
+            assert self._on_feedback is not None
+            self._feedback_delivered += 1
+            try:
+                self._on_feedback(feedback)
+            except Exception:
+                self.feedback_errors += 1
+                if rx_ns - self._fb_error_logged_ns >= 1_000_000_000:  # at most once a second
+                    self._fb_error_logged_ns = rx_ns
+                    log.exception(
+                        "EGM on_feedback raised (%d so far); feedback continues",
+                        self.feedback_errors,
+                    )
 
     def _dispatch(self) -> None:
         # Just below the endpoint: never preempted by ordinary processes while it holds the

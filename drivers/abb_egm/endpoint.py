@@ -43,6 +43,7 @@ from typing import Protocol
 from drivers.abb_egm.codec import EgmCodec, RobotDatagram
 from drivers.abb_egm.session import Arrival, LinkState
 from hilmsg.errors import ConfigError, DecodeError, SafetyError
+from hilmsg.robot import MciState
 
 log = logging.getLogger("hilgw.egm")
 
@@ -50,6 +51,13 @@ RECV_BUFFER = 65536  # far above the ~1054-byte largest EgmRobot: nothing is eve
 
 
 class Handler(Protocol):
+    def reply_prepared(self, seqno: int, mci: MciState, rx_ns: int) -> bytes | None:
+        """The reply decided before the datagram arrived, if it is the steady one it was
+        decided for (from its header alone, before it is classified); None: as below."""
+
+    def commit_prepared(self, arrival: Arrival, rx_ns: int) -> None:
+        """The prepared reply went out for this datagram (classified after the sendto)."""
+
     def reply_quick(self, arrival: Arrival, rx_ns: int) -> bytes | None:
         """The reply of a steady cycle, from the datagram's seqno and MCI state alone
         (``arrival``); None: :meth:`reply` decides with the decoded feedback."""
@@ -173,9 +181,10 @@ class EgmEndpoint:
 
     def _wake(self) -> None:
         self._notified = False
+        # One read: the pipe holds a byte per notify, far fewer than 4096 between two wake-ups
+        # (any left over only wake the thread once more).
         with contextlib.suppress(OSError):
-            while os.read(self._wake_r, 4096):
-                pass
+            os.read(self._wake_r, 4096)
         self.handler.wake()
 
     @property
@@ -309,6 +318,8 @@ class EgmEndpoint:
                 self._log.warn("recv", f"EGM recv error: {exc}", clock())
                 break
             rx_ns = clock()
+            first = not drained
+            more: list[tuple[int, int]] | None = None  # the socket polled after this datagram
             drained += 1
             if addr[0] != self.controller_host or (
                 self.controller_port and addr[1] != self.controller_port
@@ -324,6 +335,10 @@ class EgmEndpoint:
                     link.refuse("malformed")
                     self._log.warn("malformed", f"EGM: refused datagram: {exc}", rx_ns)
                 else:
+                    if first:
+                        more = self._more.poll(0)
+                        if not more and self._prepared_reply(sock, data, addr, seqno, mci, rx_ns):
+                            return True
                     arrival = link.arrive(seqno, mci, rx_ns, len(data))
                     if arrival.fresh:
                         if newest is not None:
@@ -336,8 +351,8 @@ class EgmEndpoint:
                                     prev.motion_start or arrival.motion_start,
                                 )
                         newest = (arrival, rx_ns, addr, data)
-            if not self._more.poll(0):  # nothing else queued: no failing recv needed
-                break
+            if not (self._more.poll(0) if more is None else more):
+                break  # nothing else queued: no failing recv needed
         if not drained:
             return False
         link.backlog_max = max(link.backlog_max, drained)
@@ -372,6 +387,42 @@ class EgmEndpoint:
         if dt > self.reply_deadline_ns:
             self.late_replies += 1
         self._after_reply(data, dg, rx_ns, tx_ns)
+        return True
+
+    def _prepared_reply(
+        self,
+        sock: socket.socket,
+        data: bytes,
+        addr: tuple[str, int],
+        seqno: int,
+        mci: MciState,
+        rx_ns: int,
+    ) -> bool:
+        """Answer the first datagram of a wake-up, with nothing queued behind it (a backlog
+        is answered at its newest, below), with the reply the handler prepared for it, if it
+        has one; classify the datagram after the sendto. False: nothing was done."""
+        payload = self.handler.reply_prepared(seqno, mci, rx_ns)
+        if payload is None:
+            return False
+        link = self.link
+        try:
+            sock.sendto(payload, addr)
+        except OSError as exc:
+            self.tx_errors += 1
+            self._log.warn("send", f"EGM send error: {exc}", rx_ns)
+            payload = b""
+        tx_ns = self.clock()
+        arrival = link.arrive(seqno, mci, rx_ns, len(data))
+        link.backlog_max = max(link.backlog_max, 1)
+        if not payload:
+            return True
+        self.handler.commit_prepared(arrival, rx_ns)
+        self.tx_count += 1
+        dt = tx_ns - rx_ns
+        self.reply_ns.append(dt)
+        if dt > self.reply_deadline_ns:
+            self.late_replies += 1
+        self._after_reply(data, None, rx_ns, tx_ns)
         return True
 
     def _after_reply(self, data: bytes, dg: RobotDatagram | None, rx_ns: int, tx_ns: int) -> None:

@@ -6,6 +6,7 @@ Keys (``hilmsg.keys.Keys``, prefix ``hil/<cell>``):
 ``robot/joint_targets``           subscribed   :class:`~hilmsg.robot.RobotJointTarget`
 ``robot/pose_targets``            subscribed   :class:`~hilmsg.robot.RobotPoseTarget` (pose mode)
 ``robot/feedback``                published    :class:`~hilmsg.robot.RobotFeedback`, every cycle
+                                               (50 Hz while holding, see ``driver.py``)
 ``health/robot``                  published    :class:`~hilmsg.health.DeviceHealth`, 2 Hz
 ``alive/<process>``               liveliness   held while the node runs
 ================================  ===========  ====================================
@@ -49,7 +50,9 @@ class EgmNode:
         cfg = config or EgmDriverConfig()
         self._feedback_pub = bus.publisher(self.keys.robot_feedback, RobotFeedback)
         self._health_pub = bus.publisher(self.keys.health("robot"), DeviceHealth)
-        self.driver = EgmDriver(cfg, on_feedback=self._feedback_pub.put)
+        # A Zenoh put drops rather than waits (congestion control DROP): safe on the endpoint
+        # thread, after the reply, and one thread wake-up a cycle cheaper than a dispatcher.
+        self.driver = EgmDriver(cfg, on_feedback=self._feedback_pub.put, feedback_inline=True)
         key = self.keys.robot_joint_targets if cfg.mode == "joint" else self.keys.robot_pose_targets
         bus.subscribe_raw(key, self.driver.submit_raw)
         self._stop = threading.Event()

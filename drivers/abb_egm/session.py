@@ -24,7 +24,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
-from drivers.abb_egm.codec import RobotDatagram
+from drivers.abb_egm.codec import EgmCodec, RobotDatagram
 from hilmsg.robot import MciState, MotorState, RapidState
 from hilmsg.stats import PeriodStats, SequenceTracker
 
@@ -54,6 +54,7 @@ class Arrival:
 
 
 _STALE = {"dup": Arrival("dup"), "late": Arrival("late")}
+_NEXT = Arrival("new")  # the steady case, every cycle: one immutable instance
 
 
 class LinkState:
@@ -131,7 +132,26 @@ class LinkState:
         if motion_start:
             self.motion += 1
         self.mci = mci
+        if cycles == 1 and kind == "new" and not motion_start:
+            return _NEXT
         return Arrival(kind, motion_start, cycles)
+
+    def steady(self, seqno: int, mci: MciState) -> bool:
+        """Whether :meth:`arrive` will classify this datagram as the next of the session
+        (``new``, one cycle on, no motion start): known from the header alone."""
+        if self.last_rx_ns is None:
+            return False
+        highest = self._seq.highest
+        return (
+            highest is not None
+            and self._last_fresh_seqno == highest
+            and seqno == (highest + 1) % UINT32
+            and not (mci is MciState.RUNNING and self.mci is not MciState.RUNNING)
+        )
+
+    def sensor_header(self, rx_ns: int) -> bytes:
+        """The header of the reply to the datagram that arrived at ``rx_ns`` (takes a seqno)."""
+        return EgmCodec.sensor_header(self.next_seqno(), self.tm_ms(rx_ns))
 
     def complete(self, dg: RobotDatagram) -> None:
         """The replied-to datagram, validated completely: its states and counters."""

@@ -111,6 +111,20 @@ class Command(NamedTuple):
     reason: str  # why the driver holds or ramps out ("" while streaming)
 
 
+class QuickPlan(NamedTuple):
+    """A steady cycle's command decided ahead (:meth:`_Streamer.plan_quick`), and the state
+    :meth:`_Streamer.apply` gives the streamer when it is sent."""
+
+    cmd: Command
+    now_ns: int  # the instant it is for
+    cycles: int | None
+    taken: tuple[int, int] | None
+    current: Setpoint | None
+    generation: int
+    refusal: str
+    delay_ns: int | None
+
+
 @dataclass(frozen=True)
 class StreamerConfig:
     cycle_s: float = 0.004  # the robot's nominal cycle (k × 4 ms)
@@ -174,6 +188,8 @@ class _Streamer(ABC):
         self._pursuit_t0 = -1
         self._delay_ns: int | None = None
         self._robot_cycles: int | None = None  # of the step under way, if known
+        # +1 at every change of the state a command is decided from (a plan is made at one).
+        self.generation = 0
         # Counters for health and tests.
         self.refused = 0
         self.guard_trips = 0
@@ -207,6 +223,7 @@ class _Streamer(ABC):
 
     def reset(self, measured: Vector, now_ns: int) -> None:
         """New session or motion start: HOLD at ``measured``; older targets are ignored."""
+        self.generation += 1
         self._enter_hold(measured)
         self._epoch_ns = now_ns
         self._current = None
@@ -228,6 +245,7 @@ class _Streamer(ABC):
         ``cycles``: the robot's cycles since the datagram answered last (its seqno advance),
         if known."""
         self._robot_cycles = cycles
+        self.generation += 1
         if self._hold is None:
             self.reset(measured, now_ns)
         self._take(target)
@@ -288,9 +306,34 @@ class _Streamer(ABC):
         :meth:`step` with the measured position. This lets the endpoint answer
         before it has decoded the robot's feedback.
         """
+        plan = self.plan_quick(now_ns, target, enabled, cycles)
+        if plan is None:
+            return None
+        self.apply(plan)
+        return plan.cmd
+
+    def plan_quick(
+        self, now_ns: int, target: Setpoint | None, enabled: bool, cycles: int | None = None
+    ) -> QuickPlan | None:
+        """What :meth:`quick` would send at ``now_ns``, without changing any state.
+
+        :meth:`apply` then makes it so (as :meth:`quick` itself does), provided
+        nothing changed the streamer in between (:attr:`generation` is the same).
+        The driver plans the next datagram's reply ahead of it, for the instant
+        it is expected, and sends it as soon as it arrives.
+        """
         if self._hold is None:
             return None
-        self._robot_cycles = cycles
+        saved = self._robot_cycles
+        self._robot_cycles = cycles  # read by the speed reference limit only
+        try:
+            return self._plan(now_ns, target, enabled, cycles)
+        finally:
+            self._robot_cycles = saved
+
+    def _plan(
+        self, now_ns: int, target: Setpoint | None, enabled: bool, cycles: int | None
+    ) -> QuickPlan | None:
         if self.phase is Phase.STREAM:
             if (
                 not enabled
@@ -303,10 +346,9 @@ class _Streamer(ABC):
             ):
                 return None
             key = (target.seq, target.rx_ns)
-            cur: Setpoint | None = self._current
-            if key != self._taken:
-                self._taken = key
-                self._current = cur = self._canonical(target)
+            taken, cur = self._taken, self._current
+            if key != taken:
+                taken, cur = key, self._canonical(target)
             if cur is None:
                 return None
             xd = cur.xd
@@ -321,31 +363,55 @@ class _Streamer(ABC):
                 self._guard(cmd, now_ns)
             except SafetyError:
                 return None  # step() trips the guard and holds, with the reason
-            self._prev, self._last = self._last, (cmd.x, now_ns)
-            self._last_xd = cmd.xd
-            return cmd
+            return QuickPlan(
+                cmd, now_ns, cycles, taken, cur, self.generation, self._refusal, self._delay_ns
+            )
         if self.phase is Phase.HOLD:
-            if (
-                target is not None
-                and target.rx_ns >= self._epoch_ns
-                and (target.seq, target.rx_ns) != self._taken
-            ):
-                return None  # a new target: step() decides
-            why = self._why(now_ns)
+            taken, cur = self._taken, self._current
+            refusal, delay = self._refusal, self._delay_ns
+            if target is not None and target.rx_ns >= self._epoch_ns:
+                key = (target.seq, target.rx_ns)
+                if key != taken:
+                    if not (target.hold and target.checked and not target.refusal):
+                        return None  # a new target to follow (or refused): step() decides
+                    # A new hold request (the disarmed loop's, every cycle): step() takes
+                    # it and keeps holding; so does this, without the measured position.
+                    taken, cur, refusal = key, self._canonical(target), ""
+                    delay = self._next_delay(target, delay)
+            why = self._why_of(now_ns, cur, refusal)
             if enabled and not why:
                 return None  # would ramp in
             cmd = self._hold_command(why if enabled else "inactive")
-            self._prev, self._last = self._last, (cmd.x, now_ns)
-            self._last_xd = cmd.xd
-            return cmd
+            return QuickPlan(cmd, now_ns, cycles, taken, cur, self.generation, refusal, delay)
         return None
+
+    def apply(self, plan: QuickPlan) -> None:
+        """Make a plan of :meth:`plan_quick` the command sent (its state, as :meth:`quick`)."""
+        if plan.generation != self.generation:
+            raise RuntimeError("EGM streamer: a plan applied after the state it was made from")
+        self._robot_cycles = plan.cycles
+        self._taken, self._current = plan.taken, plan.current
+        self._refusal, self._delay_ns = plan.refusal, plan.delay_ns
+        cmd = plan.cmd
+        self._prev, self._last = self._last, (cmd.x, plan.now_ns)
+        self._last_xd = cmd.xd
+        self.generation += 1
+
+    def why(self, now_ns: int, plan: QuickPlan | None = None) -> str:
+        """Why the current target (or the one ``plan`` would take) cannot be streamed at
+        ``now_ns`` ("" if it can)."""
+        if plan is None:
+            return self._why(now_ns)
+        return self._why_of(now_ns, plan.current, plan.refusal)
 
     # --- internals ---------------------------------------------------------------------------
     def _why(self, now_ns: int) -> str:
         """Why the current target cannot be streamed ("" if it can)."""
-        cur = self._current
-        if self._refusal:
-            return f"refused: {self._refusal}"
+        return self._why_of(now_ns, self._current, self._refusal)
+
+    def _why_of(self, now_ns: int, cur: Setpoint | None, refusal: str) -> str:
+        if refusal:
+            return f"refused: {refusal}"
         if cur is None:
             return "no target"
         if now_ns - cur.rx_ns > self._stale_ns:
@@ -369,13 +435,16 @@ class _Streamer(ABC):
             return
         self._refusal = ""
         self._current = self._canonical(target)
-        # The smallest delivery delay seen (arrival − stamp, incl. any clock offset between
-        # the loop's host and ours), rising slowly so that it follows a drifting offset.
+        self._delay_ns = self._next_delay(target, self._delay_ns)
+
+    @staticmethod
+    def _next_delay(target: Setpoint, delay_ns: int | None) -> int:
+        """The smallest delivery delay seen (arrival − stamp, incl. any clock offset between
+        the loop's host and ours), rising slowly so that it follows a drifting offset."""
         delay = target.rx_ns - target.stamp_ns
-        if self._delay_ns is None or delay < self._delay_ns:
-            self._delay_ns = delay
-        else:
-            self._delay_ns += _DELAY_DRIFT_NS
+        if delay_ns is None or delay < delay_ns:
+            return delay
+        return delay_ns + _DELAY_DRIFT_NS
 
     def _canonical(self, sp: Setpoint) -> Setpoint:
         """The target as it will be sent (pose mode: the quaternion's sign)."""

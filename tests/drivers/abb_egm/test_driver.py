@@ -9,7 +9,7 @@ from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
 from hilmsg.errors import ConfigError
 from hilmsg.health import HealthState
 from hilmsg.lifecycle import LifecycleState
-from tests.drivers.abb_egm.rig import Feeder, hold_at, rig, wait_for
+from tests.drivers.abb_egm.rig import Feeder, hold_at, rig, sine_a1, wait_for
 
 
 def test_config_is_validated():
@@ -77,3 +77,54 @@ def test_a_wake_byte_that_lands_after_its_flag_is_drained(spin_s):
         )
     finally:
         d.close()
+
+
+def _sent_after(r, n, timeout_s=5.0):
+    start = r.robot.status().sent
+    wait_for(lambda: r.robot.status().sent >= start + n, timeout_s, f"{n} robot datagrams")
+
+
+def test_holding_feedback_comes_at_50_hz_and_every_cycle_once_streaming():
+    with rig(driver_cfg=EgmDriverConfig(ramp_s=0.05)) as r:
+        d = r.driver
+        made, skipped = d._feedback_made, d.feedback_skipped
+        _sent_after(r, 250)  # holding: no target yet
+        n_made, n_skipped = d._feedback_made - made, d.feedback_skipped - skipped
+        # One a 20 ms period of 4 ms datagrams: a fifth, not all (before: every one).
+        assert n_skipped >= 2 * n_made
+        assert n_made >= 0.15 * (n_made + n_skipped)
+        assert all(fb.hold_reason == "no target" for fb in r.feedback[-5:])
+        feeder = Feeder(d, sine_a1(0.05, 0.2)).start()
+        try:
+            r.wait_streaming()
+            skipped = d.feedback_skipped
+            _sent_after(r, 100)
+            assert d.feedback_skipped == skipped  # streaming: every datagram's feedback
+        finally:
+            feeder.stop()
+
+
+def test_a_change_while_holding_is_in_the_next_feedback():
+    with rig(driver_cfg=EgmDriverConfig(ramp_s=0.05), activate=False) as r:
+        d = r.driver
+        _sent_after(r, 20)
+        assert d.feedback.hold_reason == "inactive"
+        d.activate()  # the reason becomes "no target": published at once, not 20 ms on
+        rx = d.link.rx_valid
+        wait_for(lambda: d.feedback.hold_reason == "no target", 1.0, "the new reason")
+        assert d.link.rx_valid - rx <= 2
+
+
+def test_steady_cycles_are_answered_with_the_reply_decided_ahead():
+    with rig(driver_cfg=EgmDriverConfig(ramp_s=0.05)) as r:
+        feeder = Feeder(r.driver, sine_a1(0.05, 0.2)).start()
+        try:
+            r.wait_streaming()
+            before, sent = r.driver.prepared_replies, r.robot.status().sent
+            _sent_after(r, 200)
+            prepared = r.driver.prepared_replies - before
+            answered = r.robot.status().sent - sent
+        finally:
+            feeder.stop()
+        assert prepared >= 0.5 * answered  # most (a target late, a robot cycle early: not)
+        assert r.stats().guard_trips == 0 and r.stats().refused_targets == 0

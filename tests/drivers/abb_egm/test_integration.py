@@ -437,7 +437,8 @@ def test_a_slow_application_never_delays_a_reply():
     def slow(_fb):
         time.sleep(0.05)  # a consumer 12 cycles slow
 
-    with rig(on_feedback=slow) as r:
+    # Every datagram's feedback, as while streaming (holding, it comes at 50 Hz only).
+    with rig(EgmDriverConfig(ramp_s=0.1, hold_feedback_period_s=0.0), on_feedback=slow) as r:
         wait_sent(r, 250)
         st = r.robot.status()
         # Blocked by the consumer, 11 of every 12 would be missed; the bound leaves room

@@ -67,6 +67,28 @@ def test_node_on_the_in_memory_bus():
     assert alive[KEYS.alive("egm")] is False
 
 
+def test_the_node_publishes_feedback_from_the_endpoint_thread_itself():
+    # A Zenoh put drops rather than waits: the node hands feedback to the bus right after
+    # each reply, on the endpoint thread, without a dispatcher thread's wake-up each cycle.
+    bus = InMemoryBus()
+    seen: list[str] = []
+    bus.subscribe(KEYS.robot_feedback, RobotFeedback, lambda _m, _t: seen.append(
+        threading.current_thread().name))  # fmt: skip
+    node = EgmNode(bus, replace(EgmDriverConfig(), port=0, health_period_s=0.1), KEYS)
+    node.start()
+    robot = EmulatedRobot(RobotEmulatorConfig(sensor_port=node.driver.address[1], motion=STREAMING))
+    try:
+        robot.start()
+        wait_for(lambda: len(seen) >= 5, 3.0, "feedback on the bus")
+        assert set(seen) == {"egm-endpoint"}
+        assert "egm-feedback" not in {t.name for t in threading.enumerate()}
+        assert node.driver.stats().feedback_dropped == 0
+    finally:
+        node.close()
+        robot.close()
+        bus.close()
+
+
 def _free_tcp_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -303,6 +303,9 @@ def replay(events):
             t += arg * CYCLE
         elif kind == "toggle":
             enabled = arg
+        elif kind == "hold":  # the disarmed loop: a hold request at the last position
+            seq += 1
+            target = sp(x, t, seq, hold=True)
         else:
             measured = tuple(m + d for m, d in zip(MEASURED, arg, strict=True))
         yield t, measured, target, enabled
@@ -387,6 +390,72 @@ def test_property_the_quick_path_decides_exactly_as_step(events):
         full = b.step(t, MEASURED, checked_b, enabled)
         assert fast == full
         assert a.phase is b.phase
+
+
+# With the disarmed loop's hold requests among the targets (holding, quick() takes them).
+event_with_holds = st.one_of(event, st.tuples(st.just("hold"), st.none()))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(event_with_holds, min_size=5, max_size=100))
+def test_property_quick_decides_as_step_with_hold_requests_among_the_targets(events):
+    a, b = streamer(), streamer()
+    quick = 0
+    for t, _measured, target, enabled in replay(events):
+        checked_a = a.check(target) if target is not None else None
+        checked_b = b.check(target) if target is not None else None
+        fast = a.quick(t, checked_a, enabled)
+        quick += fast is not None
+        if fast is None:
+            fast = a.step(t, MEASURED, checked_a, enabled)
+        full = b.step(t, MEASURED, checked_b, enabled)
+        assert fast == full
+        assert a.phase is b.phase
+        assert a.why(t) == b.why(t)
+
+
+def test_a_hold_request_while_holding_is_a_quick_cycle():
+    s = streamer()
+    s.step(0, MEASURED, None, True)  # holding the measured position, no target yet
+    hold = s.check(sp(MEASURED, CYCLE, 1, hold=True))
+    cmd = s.quick(CYCLE, hold, True)  # before: None (every new target went to step())
+    assert cmd is not None and cmd.phase is Phase.HOLD and cmd.reason == "hold requested"
+    assert cmd.x == MEASURED and s.why(CYCLE) == "hold requested"
+    moving = s.check(sp([v + 0.01 for v in MEASURED], 2 * CYCLE, 2))
+    assert s.quick(2 * CYCLE, moving, True) is None  # a target to follow: step() ramps in
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(event_with_holds, min_size=5, max_size=80), st.integers(-MS // 2, MS // 2))
+def test_property_a_plan_made_ahead_then_applied_is_what_quick_gives(events, skew):
+    # The driver plans the next reply for the datagram's expected instant and applies the
+    # plan when it comes: the same command and the same state as quick() at that instant.
+    a, b = streamer(), streamer()
+    for t, _measured, target, enabled in replay(events):
+        ta = a.check(target) if target is not None else None
+        tb = b.check(target) if target is not None else None
+        at = t + skew
+        plan = a.plan_quick(at, ta, enabled, 1)
+        gen = a.generation
+        fast = b.quick(at, tb, enabled, 1)
+        assert a.generation == gen  # planning changes nothing
+        assert (plan is None) == (fast is None)
+        if plan is None:
+            assert a.step(at, MEASURED, ta, enabled) == b.step(at, MEASURED, tb, enabled)
+            continue
+        assert plan.cmd == fast
+        a.apply(plan)
+        assert a.why(at) == b.why(at) and a.phase is b.phase
+
+
+def test_a_plan_is_refused_once_the_state_it_came_from_changed():
+    s = streamer()
+    s.step(0, MEASURED, None, True)
+    plan = s.plan_quick(CYCLE, None, True, 1)
+    assert plan is not None
+    s.step(CYCLE, MEASURED, None, True)
+    with pytest.raises(RuntimeError, match="after the state"):
+        s.apply(plan)
 
 
 def test_targets_delivered_in_bursts_still_give_a_smooth_command():
