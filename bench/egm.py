@@ -125,7 +125,9 @@ def _stop(proc: subprocess.Popen[str]) -> str:
 def _driver_summary(text: str) -> dict[str, float]:
     """The driver's own rx → tx figures from its exit line (``hilgw driver egm: summary``)."""
     out: dict[str, float] = {}
-    for key in ("reply_us_median", "reply_us_p99", "late_replies", "rx", "tx", "refused"):
+    for key in (
+        "reply_us_median", "reply_us_p99", "late_replies", "rx", "tx", "refused", "prepared",
+    ):  # fmt: skip
         m = re.search(rf"\b{key} ([0-9.]+)", text)
         if m:
             out[f"driver_internal_{key}"] = float(m.group(1))
@@ -236,7 +238,43 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             if report[f"floor_reply_us_{q}"] > 0:
                 ratio = report[f"reply_us_{q}"] / report[f"floor_reply_us_{q}"]
                 report[f"ours_over_floor_{q}"] = round(ratio, 3)
+    report.update(criteria(report))
     return report
+
+
+# The issue's criteria, each against the figure measured in the same run (the machine's floor
+# or the peer), so that a noisy host moves both sides of each comparison.
+TARGETS = {
+    "missed_replies_over_floor_max": 1,  # missed_replies <= floor_missed_replies + 1
+    "reply_p99_over_floor_p99_max": 1.5,  # reply_us_p99 <= 1.5 x floor_reply_us_p99
+}
+
+
+def criteria(report: dict[str, Any]) -> dict[str, Any]:
+    """One boolean per criterion the run could judge, and ``targets_met`` (all of them)."""
+    out: dict[str, Any] = {"targets": dict(TARGETS)}
+    met: list[bool] = []
+    if "floor_missed_replies" in report:
+        ok = report["missed_replies"] <= (
+            report["floor_missed_replies"] + TARGETS["missed_replies_over_floor_max"]
+        )
+        out["missed_replies_within_floor_plus_1"] = ok
+        met.append(ok)
+    if report.get("floor_reply_us_p99", 0) > 0:
+        ok = report["reply_us_p99"] <= (
+            TARGETS["reply_p99_over_floor_p99_max"] * report["floor_reply_us_p99"]
+        )
+        out["reply_p99_within_1_5_floor"] = ok
+        met.append(ok)
+    if report.get("peer_reply_us_p99", 0) > 0:
+        ok = (
+            report["reply_us_median"] < report["peer_reply_us_median"]
+            and report["reply_us_p99"] < report["peer_reply_us_p99"]
+        )
+        out["faster_than_peer"] = ok  # median and p99 both
+        met.append(ok)
+    out["targets_met"] = bool(met) and all(met)
+    return out
 
 
 # --- helper processes (python -m bench.egm --peer | --publish-targets ENDPOINT) ----------------

@@ -31,9 +31,12 @@ from drivers.abb_egm.limits import JointLimits
 from hilmsg.errors import ConfigError
 from hilmsg.signals import set_from_signal, wait
 
-# Measured with `hilgw bench egm` (BENCHMARKS.md): on a shared 2-core host these take the
-# reply's p99 from ~2.5 ms to under 1 ms; the library's own defaults leave both off.
-SPIN_US = 300.0
+# Measured with `hilgw bench egm` (BENCHMARKS.md). SCHED_FIFO takes the reply's p99 on a
+# shared 2-core host from ~2.5 ms to under 1 ms. The busy-wait around each datagram is off:
+# a SCHED_FIFO thread asleep in poll() answers within the floor's own wake-up (the floor
+# never spins either), and the spin cost up to 2 x 300 us of CPU per 4 ms cycle
+# (0.07-0.15 core) for no better tail (BENCHMARKS.md, "hilgw bench egm").
+SPIN_US = 0.0
 RT_PRIORITY = 30
 
 
@@ -90,7 +93,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=SPIN_US,
         help="busy-wait this long either side of the next expected datagram "
-        "(default %(default)s µs: at most 2 × that of CPU per cycle)",
+        "(default %(default)s µs: sleep in poll; costs up to 2 × that of CPU per cycle)",
     )
     g.add_argument(
         "--rt-priority",
@@ -263,6 +266,7 @@ def _summary(driver: EgmDriver) -> None:
         f"foreign {s.rx_foreign} lost {s.lost} dup {s.duplicates} late-order {s.reordered} "
         f"sessions {s.session} reply_us_median {s.reply_us_median:.1f} "
         f"reply_us_p99 {s.reply_us_p99:.1f} late_replies {s.late_replies} "
-        f"refused {s.refused_targets} {driver.endpoint.rt_note}".rstrip(),
+        f"refused {s.refused_targets} prepared {driver.prepared_replies} "
+        f"{driver.endpoint.rt_note}".rstrip(),
         flush=True,
     )

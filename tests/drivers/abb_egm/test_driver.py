@@ -128,3 +128,16 @@ def test_steady_cycles_are_answered_with_the_reply_decided_ahead():
             feeder.stop()
         assert prepared >= 0.5 * answered  # most (a target late, a robot cycle early: not)
         assert r.stats().guard_trips == 0 and r.stats().refused_targets == 0
+
+
+def test_the_cli_sleeps_for_datagrams_by_default():
+    # The supervisor passes no --spin-us: the driver's default is what a cell runs.
+    import argparse
+
+    from drivers.abb_egm.cli import add_arguments, config_from_args
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    cfg = config_from_args(p.parse_args([]))
+    assert cfg.spin_s == 0.0 and cfg.rt_priority == 30
+    assert config_from_args(p.parse_args(["--spin-us", "300"])).spin_s == pytest.approx(3e-4)
