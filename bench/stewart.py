@@ -54,8 +54,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--inprocess", action="store_true", help="run the emulator as a thread of this process"
     )
+    from drivers.stewart.driver import DriverConfig
+
     parser.add_argument(
-        "--spin-us", type=float, default=200.0, help="driver's spin before deadlines"
+        "--spin-us",
+        type=float,
+        default=DriverConfig().spin_us,
+        help="driver's spin before deadlines (default: the driver's, %(default)s)",
     )
     parser.add_argument("--raw-packets", type=int, default=1000, help="bare-UDP baseline size")
     parser.add_argument(

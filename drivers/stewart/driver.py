@@ -63,7 +63,8 @@ from enum import IntEnum
 
 import numpy as np
 
-from controller.stewart_kinematics import forward_kinematics, rpy_from_rotation
+from controller.stewart_kinematics import rpy_from_rotation
+from drivers.stewart.fastgeom import FastGeometry
 from drivers.stewart.protocol import (
     SEQ_MODULUS,
     CommandFrame,
@@ -148,7 +149,14 @@ class DriverConfig:
     rest_speed_mps: float = 1e-3  # the controller is at rest when every leg is slower
     min_hold_cycles: int = 3
     health_rate_hz: float = 10.0
-    spin_us: float = 200.0  # busy-wait this long before each deadline (0: sleep only)
+    # The health's link statistics (feedback rate, send jitter: each sorts a 2048-sample
+    # window) are recomputed at most this often; its state and detail every message.
+    health_stats_period_s: float = 0.5
+    # Feedback while nothing moves (the driver holding or parked, every leg at rest): at most
+    # this often, and at once on a change of state or faults; 0: every datagram. Streaming,
+    # stopping or with a leg moving, every feedback is published.
+    rest_feedback_period_s: float = 0.02
+    spin_us: float = 0.0  # busy-wait this long before each deadline (0: sleep only)
     shutdown_timeout_s: float = 2.0  # deactivate(): bound on the stop (or park) before exit
     park_on_shutdown: bool = False
     realtime: bool = False  # gc frozen and disabled while active; SCHED_FIFO if permitted
@@ -165,6 +173,7 @@ class DriverConfig:
             "following_error_time_s",
             "rest_speed_mps",
             "health_rate_hz",
+            "health_stats_period_s",
             "shutdown_timeout_s",
         ):
             v = getattr(self, name)
@@ -172,6 +181,8 @@ class DriverConfig:
                 problems.append(f"{name} must be finite and > 0, got {v!r}")
         if not 0.0 <= self.max_extrapolation_s <= self.target_timeout_s:
             problems.append("max_extrapolation_s must be in [0, target_timeout_s]")
+        if not 0.0 <= self.rest_feedback_period_s <= 0.02:
+            problems.append("rest_feedback_period_s must be in [0, 0.02] (50 Hz at least)")
         if not 0.0 <= self.spin_us < 1e6 / self.rate_hz:
             problems.append("spin_us must be in [0, one period)")
         if self.min_hold_cycles < 1:
@@ -211,7 +222,11 @@ class StewartDriverCore:
         self.codec = codec
         self.geom = cfg.safety.geometry
         self.dt = cfg.period_s
-        self.checker = TargetChecker(cfg.safety)
+        # Compiled FK and pose figures (loaded here, not in the first cycle): the target
+        # check and the feedback's pose, each a few µs instead of ~0.1-0.3 ms of numpy.
+        self.fast = FastGeometry(self.geom)
+        self.fast.warm_up()
+        self.checker = TargetChecker(cfg.safety, self.fast)
         self.stream = LegStream(cfg.safety, self.dt, cfg.safety.park)
         self.audit = StreamAudit(StreamLimits.of(self.geom, self.dt))
         self.mode = DriverMode.WAITING
@@ -238,6 +253,16 @@ class StewartDriverCore:
         self._sent: OrderedDict[int, tuple[int, Joints6, StewartCommand]] = OrderedDict()
         self._fk_seed: tuple[np.ndarray, np.ndarray] | None = None
         self._cmd_fk_seed: tuple[np.ndarray, np.ndarray] | None = None
+        # The last feedback's pose by FK, for the lengths it was solved from.
+        nan = math.nan
+        self._fb_pose: tuple[Joints6, tuple[float, float, float], tuple[float, float, float], bool]
+        self._fb_pose = ((nan, nan, nan, nan, nan, nan), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False)
+        self._rest_fb_ns = round(cfg.rest_feedback_period_s * 1e9)
+        # Half a stream period early: the feedback nearest the period's end publishes.
+        self._rest_fb_due_ns = max(0, self._rest_fb_ns - round(0.5e9 / cfg.rate_hz))
+        self._last_pub_ns = -(2**62)
+        self._pub_state: tuple[object, ...] = ()
+        self.feedback_skipped = 0  # valid feedback not published (at rest, within the period)
         self._pub_seq = 0
         self._health_seq = 0
         self._last_refusal_ns: int | None = None
@@ -258,6 +283,9 @@ class StewartDriverCore:
         # LOSS_WINDOW_NS, so the health recovers once the link does (the cumulative ratio
         # held a healthy link DEGRADED for tens of seconds after a lossy spell).
         self._loss_hist: deque[tuple[int, int, int]] = deque()
+        # (time, feedback rate, send jitter p99) of the last health's statistics
+        self._health_stats: tuple[int, float, float] | None = None
+        self._health_stats_ns = round(cfg.health_stats_period_s * 1e9)
 
     # ------------------------------------------------------------------ inputs
     def on_target(self, msg: StewartLegTarget, rx_ns: int) -> TargetVerdict:
@@ -277,7 +305,8 @@ class StewartDriverCore:
         return verdict
 
     def on_datagram(self, data: bytes, rx_ns: int) -> StewartFeedback | None:
-        """One datagram from the controller; returns the feedback to publish, if valid."""
+        """One datagram from the controller; returns the feedback to publish, if valid and due
+        (every one while anything moves; at rest, see ``rest_feedback_period_s``)."""
         try:
             fb = self.codec.decode_feedback(data)
         except DecodeError:
@@ -294,27 +323,54 @@ class StewartDriverCore:
             sent = self._sent.get(fb.echo_seq)
             if sent is not None:
                 self.echo_latency_ns.append(rx_ns - sent[0])
+        if not self._feedback_due(fb, rx_ns):
+            self.feedback_skipped += 1
+            return None
         return self._feedback_message(fb, rx_ns)
 
+    def _feedback_due(self, fb: FeedbackFrame, rx_ns: int) -> bool:
+        """Every feedback while the driver streams or a leg moves; at rest, one a period, and
+        at once when the controller's state or faults or the driver's mode change."""
+        state = (fb.state, fb.faults, self.mode)
+        limit = self.cfg.rest_speed_mps
+        moving = self.mode in _STREAMING or not all(abs(v) <= limit for v in fb.speeds_mps)
+        if moving or not self._rest_fb_ns or state != self._pub_state:
+            self._pub_state = state
+            return True
+        return rx_ns - self._last_pub_ns >= self._rest_fb_due_ns
+
     def _feedback_message(self, fb: FeedbackFrame, rx_ns: int) -> StewartFeedback:
-        seed = self._fk_seed
-        fk = forward_kinematics(self.geom, fb.lengths_m, *(seed if seed else (None, None)))
-        if not fk.converged and seed is not None:
-            fk = forward_kinematics(self.geom, fb.lengths_m)
-        self._fk_seed = (fk.p_PD, fk.R_PD) if fk.converged else None
-        p = fk.p_PD
-        rpy = rpy_from_rotation(fk.R_PD) if fk.converged else (0.0, 0.0, 0.0)
+        lengths = fb.lengths_m
+        last = self._fb_pose
+        if lengths == last[0]:  # at rest: the same lengths, the same pose
+            _l, p, rpy, valid = last
+        else:
+            seed = self._fk_seed
+            fast = self.fast
+            fk = fast.forward_kinematics(lengths, *(seed if seed else (None, None)))
+            if not fk.converged and seed is not None:
+                fk = fast.forward_kinematics(lengths)
+            self._fk_seed = (fk.p_PD, fk.R_PD) if fk.converged else None
+            valid = fk.converged
+            if valid:
+                pp = fk.p_PD
+                p = (float(pp[0]), float(pp[1]), float(pp[2]))
+                rpy = rpy_from_rotation(fk.R_PD)
+            else:
+                p = rpy = (0.0, 0.0, 0.0)
+            self._fb_pose = (lengths, p, rpy, valid)
         msg = StewartFeedback(
             stamp_ns=rx_ns,
             seq=self._pub_seq,
-            lengths_m=fb.lengths_m,
+            lengths_m=lengths,
             state=fb.state,
             faults=fb.faults,
-            p_PD_m=(float(p[0]), float(p[1]), float(p[2])) if fk.converged else (0.0, 0.0, 0.0),
+            p_PD_m=p,
             rpy_PD_rad=rpy,
-            fk_valid=fk.converged,
+            fk_valid=valid,
         )
         self._pub_seq += 1
+        self._last_pub_ns = rx_ns
         return msg
 
     # ------------------------------------------------------------------ the cycle
@@ -356,9 +412,9 @@ class StewartDriverCore:
         if self.codec.mode == WireMode.LENGTH:
             return CommandFrame(seq, now_ns, word, lengths_m=lengths)
         seed = self._cmd_fk_seed
-        fk = forward_kinematics(self.geom, lengths, *(seed if seed else (None, None)))
+        fk = self.fast.forward_kinematics(lengths, *(seed if seed else (None, None)))
         if not fk.converged:
-            fk = forward_kinematics(self.geom, lengths)
+            fk = self.fast.forward_kinematics(lengths)
         if fk.converged:
             self._cmd_fk_seed = (fk.p_PD, fk.R_PD)
         elif word == StewartCommand.ENGAGE:
@@ -573,10 +629,33 @@ class StewartDriverCore:
 
     # ------------------------------------------------------------------ health
     def health(self, now_ns: int, rx_foreign: int = 0) -> DeviceHealth:
+        recent_loss = self._recent_loss(now_ns)
+        state, detail = self._health_state(now_ns, recent_loss)
+        cached = self._health_stats
+        if cached is None or now_ns - cached[0] >= self._health_stats_ns or now_ns < cached[0]:
+            rate = self.fb_arrivals.rate_hz
+            jitter = _finite_or_zero(self.send_periods.jitter_us_p99)
+            self._health_stats = cached = (now_ns, rate, jitter)
+        msg = DeviceHealth(
+            stamp_ns=now_ns,
+            seq=self._health_seq,
+            device=self.cfg.device,
+            state=state,
+            detail=detail,
+            rx_rate_hz=cached[1],
+            period_jitter_us_p99=cached[2],
+            loss_ratio=recent_loss,
+            rx_bad=self.rx_bad + rx_foreign,
+            tx_count=self.sent,
+            rx_count=self.rx_feedback,
+        )
+        self._health_seq += 1
+        return msg
+
+    def _health_state(self, now_ns: int, recent_loss: float) -> tuple[HealthState, str]:
         fb = self._fb
         fresh = fb is not None and (now_ns - self._fb_rx_ns) * 1e-9 <= self.cfg.feedback_timeout_s
         recent = 1_000_000_000
-        recent_loss = self._recent_loss(now_ns)
         detail = f"{self.mode.name.lower()}: {self.reason}"
         if not fresh:
             state = HealthState.OFFLINE
@@ -598,21 +677,7 @@ class StewartDriverCore:
             state = HealthState.DEGRADED if problems else HealthState.OK
             if problems:
                 detail += " | " + "; ".join(problems)
-        msg = DeviceHealth(
-            stamp_ns=now_ns,
-            seq=self._health_seq,
-            device=self.cfg.device,
-            state=state,
-            detail=detail,
-            rx_rate_hz=self.fb_arrivals.rate_hz,
-            period_jitter_us_p99=_finite_or_zero(self.send_periods.jitter_us_p99),
-            loss_ratio=recent_loss,
-            rx_bad=self.rx_bad + rx_foreign,
-            tx_count=self.sent,
-            rx_count=self.rx_feedback,
-        )
-        self._health_seq += 1
-        return msg
+        return state, detail
 
     def _recent_loss(self, now_ns: int) -> float:
         """Feedback loss ratio over the last :data:`LOSS_WINDOW_NS` (less before it has passed)."""

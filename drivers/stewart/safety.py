@@ -43,6 +43,7 @@ from controller.stewart_kinematics import (
     forward_kinematics,
     limit_leg_step,
 )
+from drivers.stewart.fastgeom import FastGeometry
 from drivers.stewart.protocol import SEQ_MODULUS
 from hilmsg.errors import ConfigError
 from hilmsg.frames import Joints6
@@ -136,10 +137,16 @@ ACCEPTED = TargetVerdict(True)
 
 
 class TargetChecker:
-    """Verdicts on successive loop targets (keeps the previous one to check speeds)."""
+    """Verdicts on successive loop targets (keeps the previous one to check speeds).
 
-    def __init__(self, params: SafetyParams) -> None:
+    The geometry check runs compiled first (``fast``, :mod:`drivers.stewart.fastgeom`):
+    a pose it finds clearly inside every limit is accepted; any other is judged by the
+    reference functions, whose verdict and reasons are the target's.
+    """
+
+    def __init__(self, params: SafetyParams, fast: FastGeometry | None = None) -> None:
         self.params = params
+        self.fast = fast
         self._prev: StewartLegTarget | None = None
         self._seed_p: np.ndarray | None = None
         self._seed_R: np.ndarray | None = None
@@ -199,6 +206,11 @@ class TargetChecker:
 
     def _geometry_reasons(self, lengths: Joints6) -> list[str]:
         g = self.params.geometry
+        if self.fast is not None:
+            pose, clear = self.fast.check(lengths, self._seed_p, self._seed_R)
+            if clear and pose is not None:
+                self._seed_p, self._seed_R = pose.p_PD, pose.R_PD
+                return []
         fk = forward_kinematics(g, lengths, self._seed_p, self._seed_R)
         if not fk.converged:
             fk = forward_kinematics(g, lengths)  # from neutral, in case the seed was poor

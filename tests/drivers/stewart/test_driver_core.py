@@ -7,6 +7,7 @@ or latches as documented in drivers/stewart/driver.py.
 """
 
 import dataclasses
+import itertools
 import math
 
 import pytest
@@ -316,3 +317,45 @@ def test_feedback_loss_degrades_the_health_only_while_it_lasts():
     assert clean[-1].state == HealthState.OK, clean[-1].detail
     assert clean[-1].loss_ratio == 0.0
     assert cell.violations() == 0
+
+
+def test_feedback_is_published_every_time_while_moving_and_at_50_hz_at_rest():
+    cell = SimCell()
+    engaged(cell)
+    fb0, pub0 = cell.driver.rx_feedback, len(cell.published)
+    cell.run(1.0)  # tracking the moving deck
+    moving_fb, moving_pub = cell.driver.rx_feedback - fb0, len(cell.published) - pub0
+    assert moving_pub == moving_fb > 200
+    neutral = cell.neutral
+    cell.target_fn = lambda _t: cell.target(neutral, command=C.HOLD)
+    cell.run_until(lambda: cell.controller.state == StewartState.HOLDING, 2.0)
+    cell.run(0.5)  # let the legs come to rest
+    fb0, pub0 = cell.driver.rx_feedback, len(cell.published)
+    cell.run(2.0)
+    rest_fb, rest_pub = cell.driver.rx_feedback - fb0, len(cell.published) - pub0
+    assert 0.15 * rest_fb <= rest_pub <= 0.3 * rest_fb  # one per 20 ms of 4 ms feedback
+    gaps = [b.stamp_ns - a.stamp_ns for a, b in itertools.pairwise(cell.published[-50:])]
+    assert max(gaps) <= 20_000_000  # never below 50 Hz
+    assert all(fb.fk_valid for fb in cell.published[-50:])
+    # A change of the controller's state is published with the feedback that shows it.
+    cell.target_fn = lambda _t: cell.target(neutral, command=C.PARK)
+    cell.run_until(lambda: cell.published[-1].state != StewartState.HOLDING, 1.0)
+    assert cell.published[-1].state == cell.driver.latest_feedback.state
+
+
+def test_the_health_statistics_are_recomputed_twice_a_second_not_every_message():
+    # Feedback rate and send jitter sort 2048-sample windows: at 10 Hz health that was the
+    # driver's costliest bookkeeping. State and detail stay current in every message.
+    cell = SimCell()
+    engaged(cell)
+    t0 = cell.t_ns
+    h0 = cell.driver.health(t0)
+    cell.target_fn = lambda _t: None  # the loop goes silent
+    cell.run(0.1)
+    h1 = cell.driver.health(cell.t_ns)
+    assert cell.driver._health_stats[0] == t0  # the same statistics as 0.1 s ago
+    assert (h1.rx_rate_hz, h1.period_jitter_us_p99) == (h0.rx_rate_hz, h0.period_jitter_us_p99)
+    assert h1.state == HealthState.DEGRADED and "targets stale" in h1.detail  # but current
+    cell.run(0.5)
+    cell.driver.health(cell.t_ns)
+    assert cell.driver._health_stats[0] == cell.t_ns
