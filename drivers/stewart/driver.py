@@ -227,7 +227,7 @@ class StewartDriverCore:
         self.fast = FastGeometry(self.geom)
         self.fast.warm_up()
         self.checker = TargetChecker(cfg.safety, self.fast)
-        self.stream = LegStream(cfg.safety, self.dt, cfg.safety.park)
+        self.stream = LegStream(cfg.safety, self.dt, cfg.safety.park, compiled=True)
         self.audit = StreamAudit(StreamLimits.of(self.geom, self.dt))
         self.mode = DriverMode.WAITING
         self.reason = "waiting for the controller's first feedback"

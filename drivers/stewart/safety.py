@@ -43,6 +43,7 @@ from controller.stewart_kinematics import (
     forward_kinematics,
     limit_leg_step,
 )
+from drivers.stewart import fastlimits
 from drivers.stewart.fastgeom import FastGeometry
 from drivers.stewart.protocol import SEQ_MODULUS
 from hilmsg.errors import ConfigError
@@ -240,9 +241,15 @@ class StreamSample:
 
 
 class LegStream:
-    """Sample generator at the stream period ``dt_s``. State: lengths, speeds, mode."""
+    """Sample generator at the stream period ``dt_s``. State: lengths, speeds, mode.
 
-    def __init__(self, params: SafetyParams, dt_s: float, lengths_m: Joints6) -> None:
+    ``compiled``: the per-sample arithmetic in :mod:`drivers.stewart.fastlimits` (the same
+    samples to the bit); False: the numpy expressions below (the reference).
+    """
+
+    def __init__(
+        self, params: SafetyParams, dt_s: float, lengths_m: Joints6, compiled: bool = False
+    ) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ConfigError(f"stream period {dt_s!r} s must be > 0")
         self.params = params
@@ -251,6 +258,23 @@ class LegStream:
         self._v = np.zeros(6)
         self._w = np.zeros(6)  # speed relative to the reference
         self.mode = StreamMode.REST
+        self.compiled = compiled
+        limits = params.geometry.leg_limit_arrays
+        self._limits = tuple(np.array(a, dtype=np.float64) for a in limits)
+        if compiled:
+            self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Load (or compile) the kernels now, on scratch state, not in the first cycle."""
+        lower, upper, speed, accel = self._limits
+        z = np.zeros(6)
+        fastlimits.stream_step(
+            self._l.copy(), z.copy(), z.copy(), self._l.copy(), z.copy(), self.dt_s,
+            1.0, 1.0, lower, upper, speed, accel, 1e-9,
+        )  # fmt: skip
+        fastlimits.stream_stop(
+            self._l.copy(), z.copy(), z.copy(), self.dt_s, lower, upper, speed, accel, 1e-9
+        )
 
     @property
     def lengths(self) -> Joints6:
@@ -290,6 +314,15 @@ class LegStream:
         tracking = self.mode == StreamMode.TRACK
         v_rel = g.leg_speed_max_mps if tracking else p.ramp_speed_mps
         a_rel = g.leg_accel_max_mps2 if tracking else p.ramp_accel_mps2
+        if self.compiled:
+            lower, upper, speed, accel = self._limits
+            l_, v_, w_ = self._l, self._v, self._w
+            clamped, err = fastlimits.stream_step(
+                l_, v_, w_, ref, vref, dt, v_rel, a_rel, lower, upper, speed, accel, 1e-9
+            )
+            if not math.isfinite(err):
+                raise ValueError("target lengths must be six finite values")
+            return self._after_step(ramp, err, a_rel, clamped)
         # Error at the previous sample's time (the reference moved vref·dt since).
         e = ref - vref * dt - self._l
         w_des = np.sign(e) * np.minimum(
@@ -301,17 +334,28 @@ class LegStream:
         self._l, self._v = out.lengths_m, out.speeds_mps
         self._w = self._v - vref
         err = float(np.max(np.abs(ref - self._l)))
+        return self._after_step(ramp, err, a_rel, bool(out.reasons))
+
+    def _after_step(self, ramp: bool, err: float, a_rel: float, clamped: bool) -> StreamSample:
+        p = self.params
         if self.mode == StreamMode.RAMP:
-            if not ramp and err <= p.capture_m and np.all(np.abs(self._w) <= a_rel * dt):
+            if not ramp and err <= p.capture_m and np.all(np.abs(self._w) <= a_rel * self.dt_s):
                 self.mode = StreamMode.TRACK
         elif err > p.release_m:
             self.mode = StreamMode.RAMP
-        return StreamSample(self.lengths, self.speeds, bool(out.reasons), err)
+        return StreamSample(self.lengths, self.speeds, clamped, err)
 
     def stop(self) -> StreamSample:
         """One sample of a stop at the acceleration limit; REST once every leg is still."""
         g = self.params.geometry
         dt = self.dt_s
+        if self.compiled:
+            lower, upper, speed, accel = self._limits
+            clamped = fastlimits.stream_stop(
+                self._l, self._v, self._w, dt, lower, upper, speed, accel, 1e-9
+            )
+            self.mode = StreamMode.REST if self.at_rest else StreamMode.STOP
+            return StreamSample(self.lengths, self.speeds, clamped, 0.0)
         dv = np.minimum(np.abs(self._v), g.leg_accel_max_mps2 * dt)
         v = self._v - np.sign(self._v) * dv
         out = limit_leg_step(g, self._l + v * dt, self._l, self._v, dt)
