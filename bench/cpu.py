@@ -16,6 +16,8 @@ and ``cpu_<process>_idle`` / ``cpu_<process>_flight`` for each process: ``gatewa
 reachability-check worker), ``egm``, ``stewart``, ``mavlink``, ``cell`` (the emulated
 robot controller, Stewart controller and flight controller). A core is one second of
 CPU per second of wall time; this machine has ``cpu_count`` of them.
+``machine_speed_ms`` times a fixed pure-Python workload before the run (~65 ms in a
+fast hour of this VM): the host's speed, to read two runs' figures against.
 
 Targets (issue 14, a 2-core machine: half of it, so that a second load can share it):
 ``cpu_cores_idle`` ≤ 0.5, ``cpu_cores_flight`` ≤ 1.0, ``cpu_egm_flight`` ≤ 0.10.
@@ -131,6 +133,20 @@ class Sampler:
         return wall, {k: v / wall for k, v in used.items()}
 
 
+def machine_speed_ms(repeats: int = 5) -> float:
+    """Median time of a fixed pure-Python workload (1 M additions), ms: the host's speed at
+    the time of the run. The same code takes twice as long in a slow hour of this VM; read
+    the CPU figures of two runs against it."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        acc = 0
+        for i in range(1_000_000):
+            acc += i
+        times.append(time.perf_counter() - t0)
+    return round(sorted(times)[len(times) // 2] * 1e3, 1)
+
+
 def _progress(text: str) -> None:
     print(f"bench cpu: {text}", file=sys.stderr, flush=True)
 
@@ -141,7 +157,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from gateway.cell_files import emulated_cell_file
 
     normal_scheduling()  # as from an ordinary shell: nothing inherited from the caller
-    out: dict[str, Any] = {"cpu_count": os.cpu_count(), "scenario": args.scenario}
+    out: dict[str, Any] = {
+        "cpu_count": os.cpu_count(),
+        "scenario": args.scenario,
+        "machine_speed_ms": machine_speed_ms(),
+    }
     with tempfile.TemporaryDirectory(prefix="hilgw-bench-cpu-") as tmp:
         cell = emulated_cell_file(Path(tmp), cell="benchcpu")
         port = next(
