@@ -271,6 +271,8 @@ class MavlinkDriver:
             out = session.take_outgoing()
             if out:
                 self._send_all(out)
+            if not poller[1].poll(0):
+                return  # nothing more queued: no read that fails (EAGAIN) to find that out
 
     def _link_failed(self, session: MavlinkSession, reason: str) -> None:
         session.link_error = reason
