@@ -50,7 +50,7 @@ from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
-from typing import Literal
+from typing import TYPE_CHECKING, Literal, NamedTuple
 
 from drivers.abb_egm import schema
 from drivers.abb_egm.codec import Axes, EgmCodec, Pose, RobotDatagram, SensorDatagram
@@ -65,6 +65,9 @@ from sim_backends.abb_robot.audit import CommandAudit
 from sim_backends.abb_robot.faults import FaultConfig
 from sim_backends.abb_robot.model import JointLaw, MotionParams, PoseLaw, pad, ramp_factor
 from sim_backends.abb_robot.wire import JointCycleEncoder, RobotEncoder, SensorDecoder
+
+if TYPE_CHECKING:
+    from sim_backends.cell.host import DeviceHost
 
 log = logging.getLogger("hilgw.emulate.robot")
 
@@ -135,9 +138,9 @@ class RobotEmulatorConfig:
         return self.cycle_s * self.sample_rate
 
 
-@dataclass(frozen=True, slots=True)
-class JointState:
-    """The emulated robot's physical state (SI), newest cycle."""
+class JointState(NamedTuple):
+    """The emulated robot's physical state (SI), newest cycle (a tuple: made every cycle,
+    read by the sensor head's truth)."""
 
     stamp_ns: int
     q_rad: Joints6
@@ -224,8 +227,11 @@ class EmulatedRobot:
         self._sock: socket.socket | None = None
         self._foreign_sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
+        self._host: DeviceHost | None = None
         self._stop = threading.Event()
         self._commands: deque[Callable[[int], None]] = deque()
+        self._period_ns = int(cfg.period_s * 1e9)
+        self._next_ns = 0
         self._t0_ns = 0
         # Physical state.
         self._joints: Joints6 = cfg.initial_joints_rad
@@ -262,9 +268,18 @@ class EmulatedRobot:
         self._burst_left = 0
         self._awaiting = False
         self._last_send_ns = 0
+        self._prev_send_ns = 0  # the primary datagram before the last
+        self._missed_at_send = False  # the last send counted the one before as missed
         self._last_read_ns = 0
         self._latency: deque[int] = deque(maxlen=cfg.latency_samples)
-        self._counts = Counter[str]()
+        # Every key there from the start: a missing one goes through Counter.__missing__.
+        self._counts = Counter[str](
+            dict.fromkeys(
+                ("sent", "dropped", "sensor_rx", "sensor_bad", "sensor_dropped", "replies",
+                 "missed", "overruns", "send_errors"),
+                0,
+            )
+        )  # fmt: skip
         self._seq_steps = Counter[int]()
         self._last_sensor_seqno: int | None = None
         self._first_sensor_seqno: int | None = None
@@ -274,6 +289,9 @@ class EmulatedRobot:
         # MCI state changes (the emulated cell's event log); must be quick and not block.
         self.observer: Callable[[str, str], None] | None = None
         self._observed: tuple[str, str] = ("", "")
+        # Set before activate(): the first cycle's time (the phase of the controller's
+        # clock; the emulated cell staggers its devices' clocks). None: at once.
+        self.cycle_origin_ns: int | None = None
         self.error: BaseException | None = None
         self.audit: CommandAudit | None = None
         if cfg.audit_limits is not None and cfg.mode == "joint":
@@ -308,20 +326,26 @@ class EmulatedRobot:
         self._foreign_sock.bind((cfg.bind_host, 0))
         self._state = LifecycleState.INACTIVE
 
-    def activate(self) -> None:
+    def activate(self, host: DeviceHost | None = None) -> None:
+        """Run: on a thread of its own, or on ``host``'s (which then runs its loop)."""
         if self._state is not LifecycleState.INACTIVE:
             raise ConfigError(f"activate() in state {self._state.name}")
         self._stop.clear()
         self._t0_ns = self.clock()
         if self.config.auto_start:
             self._commands.append(self._do_start_rapid)
-        self._thread = threading.Thread(target=self._run, name="egm-robot", daemon=True)
-        self._thread.start()
+        self._host = host
+        if host is None:
+            self._thread = threading.Thread(target=self._run, name="egm-robot", daemon=True)
+            self._thread.start()
         self._state = LifecycleState.ACTIVE
 
     def deactivate(self) -> None:
         """Stop sending (the controller disconnects). Idempotent, never raises."""
         self._stop.set()
+        host, self._host = self._host, None
+        if host is not None:
+            host.detach(self)
         thread, self._thread = self._thread, None
         if thread is not None:
             thread.join(2.0)
@@ -473,6 +497,53 @@ class EmulatedRobot:
         self._commands.append(clear)
 
     # --- the controller thread ---------------------------------------------------------------
+    # --- the loop: its own thread, or a host's (sim_backends.cell.host) ----------------------
+    name = "robot"
+
+    def clock_start(self) -> None:
+        """The controller's clock: its first cycle now, or at ``cycle_origin_ns``."""
+        self._period_ns = int(self.config.period_s * 1e9)
+        origin = self.cycle_origin_ns
+        self._next_ns = self.clock() if origin is None else origin
+        self._last_read_ns = self._next_ns
+
+    def run_due(self) -> int:
+        """The cycle if it is due, the sends that are; the time of the next of either.
+
+        read_at_cycle: the sensor's datagrams are read before each cycle and each send
+        (so a reply counts against the datagram it answered, as when woken for it)."""
+        sock = self._sock
+        assert sock is not None
+        at_cycle = self.config.read_at_cycle
+        now = self.clock()
+        if now >= self._next_ns:
+            if at_cycle:
+                self._receive_stamped(sock)
+            period_ns = self._period_ns
+            missed = (now - self._next_ns) // period_ns  # the host stalled: slots missed
+            if missed:
+                self._counts["overruns"] += missed
+            self._cycle(now, 1 + min(missed, self.max_catch_up))
+            self._next_ns += (missed + 1) * period_ns
+        now = self.clock()
+        while self._sends and self._sends[0].at_ns <= now:
+            if at_cycle:
+                self._receive_stamped(sock)
+            self._transmit(heapq.heappop(self._sends))
+            now = self.clock()
+        return self._next_ns if not self._sends else min(self._next_ns, self._sends[0].at_ns)
+
+    def watched(self) -> list[socket.socket]:
+        return [] if self.config.read_at_cycle or self._sock is None else [self._sock]
+
+    def on_readable(self) -> None:
+        if self._sock is not None:
+            self._receive(self._sock)
+
+    def fail(self, exc: BaseException) -> None:
+        self.error = exc
+        log.error("emulated robot thread died: %r", exc, exc_info=exc)
+
     def _run(self) -> None:
         sock = self._sock
         assert sock is not None
@@ -481,38 +552,17 @@ class EmulatedRobot:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.config.rt_priority))
             except (OSError, AttributeError) as exc:
                 log.warning("emulated robot: SCHED_FIFO unavailable (%s); normal scheduling", exc)
-        period_ns = int(self.config.period_s * 1e9)
-        next_ns = self.clock()
-        # read_at_cycle: the sensor's datagrams are read before each cycle and each send
-        # (so a reply counts against the datagram it answered, as when woken for it).
-        at_cycle = self.config.read_at_cycle
-        watch: list[socket.socket] = [] if at_cycle else [sock]
-        self._last_read_ns = next_ns
+        self.clock_start()
+        watch = self.watched()
         try:
             while not self._stop.is_set():
-                now = self.clock()
-                if now >= next_ns:
-                    if at_cycle:
-                        self._receive_stamped(sock)
-                    missed = (now - next_ns) // period_ns  # the host stalled: slots missed
-                    if missed:
-                        self._counts["overruns"] += missed
-                    self._cycle(now, 1 + min(missed, self.max_catch_up))
-                    next_ns += (missed + 1) * period_ns
-                now = self.clock()
-                while self._sends and self._sends[0].at_ns <= now:
-                    if at_cycle:
-                        self._receive_stamped(sock)
-                    self._transmit(heapq.heappop(self._sends))
-                    now = self.clock()
-                wake = next_ns if not self._sends else min(next_ns, self._sends[0].at_ns)
-                timeout = max(0.0, (wake - now) * 1e-9)
+                wake = self.run_due()
+                timeout = max(0.0, (wake - self.clock()) * 1e-9)
                 readable, _, _ = select.select(watch, [], [], timeout)
                 if readable:
                     self._receive(sock)
         except BaseException as exc:
-            self.error = exc
-            log.exception("emulated robot thread died")
+            self.fail(exc)
 
     def _receive(self, sock: socket.socket) -> None:
         while True:
@@ -536,7 +586,15 @@ class EmulatedRobot:
     def _on_sensor(self, data: bytes, rx_ns: int) -> None:
         f = self._faults
         self._counts["sensor_rx"] += 1
-        if self._awaiting:
+        if rx_ns < self._last_send_ns:
+            # Read after the last send but in before it (kernel stamp, read at the cycle):
+            # it answered the datagram before, as if taken in then (not the one just sent).
+            if self._missed_at_send and self._counts["missed"] > 0:
+                self._missed_at_send = False
+                self._counts["missed"] -= 1
+                self._latency.append(rx_ns - self._prev_send_ns)
+                self._counts["replies"] += 1
+        elif self._awaiting:
             self._awaiting = False
             self._latency.append(rx_ns - self._last_send_ns)
             self._counts["replies"] += 1
@@ -894,10 +952,11 @@ class EmulatedRobot:
             return
         self._counts["sent"] += 1
         if send.primary:
+            self._missed_at_send = self._awaiting
             if self._awaiting:
                 self._counts["missed"] += 1
             self._awaiting = True
-            self._last_send_ns = sent_ns
+            self._prev_send_ns, self._last_send_ns = self._last_send_ns, sent_ns
             spin_ns = int(self.config.reply_spin_s * 1e9)
             if spin_ns and self._sock is not None:
                 end = self._last_send_ns + spin_ns
@@ -913,7 +972,7 @@ class EmulatedRobot:
             snap = JointState(now, q, x[6], qd, v[6], q_ref, ref[6])
             if self._fk is not None:
                 p_fk, q_fk = self._fk(snap.q_rad)
-                snap = replace(snap, p_m=p_fk, quat=q_fk)
+                snap = snap._replace(p_m=p_fk, quat=q_fk)
         else:
             j = self._joints
             p_m = (x[0], x[1], x[2])

@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -28,6 +29,7 @@ from controller.robot.model import RobotModel
 from hilmsg.frames import Quat, Vec3
 from sim_backends.abb_robot.emulator import EmulatedRobot, JointState, RobotEmulatorConfig
 from sim_backends.cell import kinematics
+from sim_backends.cell.host import DeviceHost
 from sim_backends.cell.kinematics import HeadChain, deck_pose
 from sim_backends.flight_controller.emulator import FcEmulatorConfig, FlightControllerEmulator
 from sim_backends.flight_controller.truth import TruthState
@@ -198,7 +200,8 @@ class CellEmulatorConfig:
 
 class EmulatedCell:
     """Starts the platform first (the robot and the FC need its truth), then the robot, then
-    the flight controller; stops in the reverse order. Lifecycle as every device."""
+    the flight controller, all three run by one thread (:class:`~.host.DeviceHost`); stops
+    in the reverse order. Lifecycle as every device."""
 
     def __init__(self, config: CellEmulatorConfig, robot_model: RobotModel) -> None:
         kinematics.warm_up()  # compiled (or loaded) before any device thread runs
@@ -216,13 +219,23 @@ class EmulatedCell:
             origin_ns=lambda: self.fc.start_ns,
         )
         self.fc = FlightControllerEmulator(config.fc, self.truth)
+        # The robot first in every shared wake-up: its datagram's timing is the one measured.
+        self.host = DeviceHost([self.robot, self.stewart, self.fc])
         self._started = False
 
     def start(self) -> None:
-        self.stewart.start()
-        self.robot.start()
+        """Each controller on its socket, the three on one thread (:mod:`.host`), their
+        4 ms clocks in phase (a common origin 20 ms on: past this start-up)."""
+        origin = time.monotonic_ns() + 20_000_000
+        self.robot.cycle_origin_ns = origin
+        self.stewart.cycle_origin_ns = origin
+        self.stewart.configure()
+        self.stewart.activate(host=self.host)
+        self.robot.configure()
+        self.robot.activate(host=self.host)
         self.fc.configure()
-        self.fc.activate()
+        self.fc.activate(start_ns=origin, host=self.host)
+        self.host.start()
         self._started = True
         log.info(
             "emulated cell: robot controller → %s:%d, Stewart controller on %s:%d, FC → %s",
@@ -234,6 +247,7 @@ class EmulatedCell:
 
     def stop(self) -> None:
         """Idempotent; never raises."""
+        self.host.stop()
         for name, stop in (
             ("fc", self.fc.close),
             ("robot", self.robot.stop),

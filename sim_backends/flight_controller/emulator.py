@@ -49,7 +49,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from drivers.mavlink import codec
 from drivers.mavlink.convert import (
@@ -76,6 +76,9 @@ from sim_backends.flight_controller.models import (
     ImuParams,
 )
 from sim_backends.flight_controller.truth import TruthSource, TruthState
+
+if TYPE_CHECKING:
+    from sim_backends.cell.host import DeviceHost
 
 STREAMS = (
     "heartbeat",
@@ -510,6 +513,7 @@ class FlightControllerEmulator:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._host: DeviceHost | None = None
         self.start_ns = 0
         self.datagrams = 0
         self.error = ""
@@ -539,18 +543,22 @@ class FlightControllerEmulator:
         self._core = FcCore(self.config, self._truth)
         self._state = LifecycleState.INACTIVE
 
-    def activate(self) -> None:
+    def activate(self, start_ns: int | None = None, host: DeviceHost | None = None) -> None:
+        """Start the schedule at ``start_ns`` (the emulator's time 0, when its first samples
+        are due), by default now; on a thread of its own, or on ``host``'s."""
         if self._state == LifecycleState.UNCONFIGURED:
             self.configure()
         if self._state == LifecycleState.ACTIVE:
             return
         if self._state != LifecycleState.INACTIVE:
             raise NotReady([f"activate() in state {self._state.name}"])
-        self.start_ns = self._clock()
+        self.start_ns = self._clock() if start_ns is None else start_ns
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="fc-emulator", daemon=True)
+        self._host = host
         self._state = LifecycleState.ACTIVE
-        self._thread.start()
+        if host is None:
+            self._thread = threading.Thread(target=self._run, name="fc-emulator", daemon=True)
+            self._thread.start()
 
     start = activate
 
@@ -558,6 +566,9 @@ class FlightControllerEmulator:
         """Stop sending; idempotent, never raises."""
         with contextlib.suppress(Exception):
             self._stop.set()
+            host, self._host = self._host, None
+            if host is not None:
+                host.detach(self)
             t = self._thread
             if t is not None and t is not threading.current_thread():
                 t.join(timeout=2.0)
@@ -614,30 +625,56 @@ class FlightControllerEmulator:
         with self._lock:
             self.core.reboot(self.now_ns())
 
-    # --- the thread ------------------------------------------------------------------------------
-    def _run(self) -> None:
+    # --- the loop: its own thread, or a host's (sim_backends.cell.host) ----------------------
+    name = "flight controller"
+
+    def clock_start(self) -> None:
+        """The schedule's origin is ``start_ns`` (set by activate)."""
+
+    def run_due(self) -> int:
+        """The frames due now, sent; the monotonic time of the next (at most 5 ms on)."""
         link = self._link
         core = self.core
         assert link is not None
+        with self._lock:
+            frames = core.step(self.now_ns())
+            due = core.next_due_ns()
+        self._send(link, frames)
+        return min(self.start_ns + due, self._clock() + 5_000_000)
+
+    def watched(self) -> list[Any]:
+        return [] if self._link is None else [self._link]
+
+    def on_readable(self) -> None:
+        """Requests from the gateway (TIMESYNC, COMMAND_LONG), answered at once."""
+        link = self._link
+        core = self.core
+        assert link is not None
+        for _ in range(32):
+            data = link.read()
+            if not data:
+                break
+            with self._lock:
+                replies = core.handle(data, self.now_ns())
+            self._send(link, replies)
+
+    def fail(self, exc: BaseException) -> None:
+        self.error = f"emulator thread failed: {exc!r}"
+        self._state = LifecycleState.ERROR
+
+    # --- the thread ------------------------------------------------------------------------------
+    def _run(self) -> None:
+        link = self._link
+        assert link is not None
         try:
             while not self._stop.is_set():
-                with self._lock:
-                    frames = core.step(self.now_ns())
-                    due = core.next_due_ns()
-                self._send(link, frames)
-                wait_s = min(max(due - self.now_ns(), 0) * 1e-9, 0.005)
+                wake = self.run_due()
+                wait_s = max(wake - self._clock(), 0) * 1e-9
                 ready, _, _ = select.select([link], [], [], wait_s)
                 if ready:
-                    for _ in range(32):
-                        data = link.read()
-                        if not data:
-                            break
-                        with self._lock:
-                            replies = core.handle(data, self.now_ns())
-                        self._send(link, replies)
+                    self.on_readable()
         except Exception as exc:  # reported, never silent
-            self.error = f"emulator thread failed: {exc!r}"
-            self._state = LifecycleState.ERROR
+            self.fail(exc)
 
     def _send(self, link: UdpLink, frames: list[bytes]) -> None:
         batch = bytearray()

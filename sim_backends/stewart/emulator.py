@@ -36,6 +36,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 from hilmsg.errors import ConfigError
 from hilmsg.frames import Joints6, Vec3
@@ -45,6 +46,9 @@ from sim_backends import rxstamp
 from sim_backends.stewart import fk as _fk
 from sim_backends.stewart.controller import ControllerParams, StewartControllerCore
 from sim_backends.stewart.fk import PlatformFk
+
+if TYPE_CHECKING:
+    from sim_backends.cell.host import DeviceHost
 
 Address = tuple[str, int]
 REST_SPEED = 1e-3  # m/s: every leg slower than this is at rest (observer)
@@ -148,7 +152,10 @@ class StewartEmulator:
         self._rng = random.Random(self._faults.seed)
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
+        self._host: DeviceHost | None = None
         self._stop = threading.Event()
+        self._period_ns = round(1e9 / self.config.feedback_rate_hz)
+        self._next_fb = 0
         self._state = LifecycleState.UNCONFIGURED
         self._peer: Address | None = None
         self._allowed: Address | None = None
@@ -166,6 +173,9 @@ class StewartEmulator:
         # its legs' motion change (the emulated cell's event log); must be quick.
         self.observer: Callable[[str, str], None] | None = None
         self._observed: tuple[str, str] = ("", "")
+        # Set before activate(): the first feedback slot (the phase of the controller's
+        # clock; the emulated cell staggers its devices' clocks). None: one period on.
+        self.cycle_origin_ns: int | None = None
         self._c = {
             "foreign": 0,
             "drop_cmd": 0,
@@ -202,7 +212,8 @@ class StewartEmulator:
         self._last_read_ns = self._clock()
         self._state = LifecycleState.INACTIVE
 
-    def activate(self) -> None:
+    def activate(self, host: DeviceHost | None = None) -> None:
+        """Serve: on a thread of its own, or on ``host``'s (which then runs its loop)."""
         if self._state == LifecycleState.UNCONFIGURED:
             self.configure()
         if self._state == LifecycleState.ACTIVE:
@@ -210,13 +221,18 @@ class StewartEmulator:
         if self._state != LifecycleState.INACTIVE:
             raise ConfigError(f"cannot activate from {self._state.name}")
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="stewart-emulator", daemon=True)
+        self._host = host
         self._state = LifecycleState.ACTIVE
-        self._thread.start()
+        if host is None:
+            self._thread = threading.Thread(target=self._run, name="stewart-emulator", daemon=True)
+            self._thread.start()
 
     def deactivate(self) -> None:
         """Stop serving (idempotent, never raises)."""
         self._stop.set()
+        host, self._host = self._host, None
+        if host is not None:
+            host.detach(self)
         t = self._thread
         if t is not None and t is not threading.current_thread():
             t.join(timeout=2.0)
@@ -357,45 +373,74 @@ class StewartEmulator:
             self.error = exc
             raise
 
+    # --- the loop: its own thread, or a host's (sim_backends.cell.host) ----------------------
+    name = "Stewart controller"
+
+    def clock_start(self) -> None:
+        """The feedback clock: the first slot one period on, or at ``cycle_origin_ns``."""
+        self._period_ns = round(1e9 / self.config.feedback_rate_hz)
+        origin = self.cycle_origin_ns
+        self._next_fb = self._clock() + self._period_ns if origin is None else origin
+
+    def _next_wake(self) -> int:
+        wake = self._next_fb
+        if self._delayed_rx and not self.config.read_at_cycle:
+            wake = min(wake, self._delayed_rx[0][0])
+        if self._delayed_tx:
+            wake = min(wake, self._delayed_tx[0][0])
+        return wake
+
+    def _work(self) -> None:
+        """Everything due now: commands (read at cycle), delayed ones, the feedback slot."""
+        now = self._clock()
+        with self._lock:
+            if self.config.read_at_cycle:
+                self._catch_up(now)
+            while self._delayed_rx and self._delayed_rx[0][0] <= now:
+                t, _n, data, src = heapq.heappop(self._delayed_rx)
+                self._deliver(data, src, t)
+            if now >= self._next_fb:
+                self._emit(now)
+                period_ns = self._period_ns
+                self._next_fb += period_ns
+                if self._next_fb <= now:  # missed slots: skip them, keep the grid
+                    self._next_fb += ((now - self._next_fb) // period_ns + 1) * period_ns
+            else:
+                self.core.advance(now)
+            tx = []
+            while self._delayed_tx and self._delayed_tx[0][0] <= now:
+                tx.append(heapq.heappop(self._delayed_tx)[2])
+        for data in tx:
+            self._send(data)
+        if self.observer is not None:
+            self._observe(self.observer)
+
+    def run_due(self) -> int:
+        self._work()
+        return self._next_wake()
+
+    def watched(self) -> list[socket.socket]:
+        return [] if self.config.read_at_cycle or self._sock is None else [self._sock]
+
+    def on_readable(self) -> None:
+        if self._sock is not None:
+            self._drain(self._sock)
+
+    def fail(self, exc: BaseException) -> None:
+        self.error = exc
+        log.error("emulated Stewart controller thread died: %r", exc, exc_info=exc)
+
     def _serve(self) -> None:
         sock = self._sock
         assert sock is not None
-        period_ns = round(1e9 / self.config.feedback_rate_hz)
-        next_fb = self._clock() + period_ns
-        at_cycle = self.config.read_at_cycle
-        watch: list[socket.socket] = [] if at_cycle else [sock]
+        self.clock_start()
+        watch = self.watched()
         while not self._stop.is_set():
-            now = self._clock()
-            wake = next_fb
-            if self._delayed_rx and not at_cycle:
-                wake = min(wake, self._delayed_rx[0][0])
-            if self._delayed_tx:
-                wake = min(wake, self._delayed_tx[0][0])
-            timeout = max(0.0, min((wake - now) * 1e-9, 0.05))
+            timeout = max(0.0, min((self._next_wake() - self._clock()) * 1e-9, 0.05))
             readable, _, _ = select.select(watch, [], [], timeout)
             if readable:
                 self._drain(sock)
-            now = self._clock()
-            with self._lock:
-                if at_cycle:
-                    self._catch_up(now)
-                while self._delayed_rx and self._delayed_rx[0][0] <= now:
-                    t, _n, data, src = heapq.heappop(self._delayed_rx)
-                    self._deliver(data, src, t)
-                if now >= next_fb:
-                    self._emit(now)
-                    next_fb += period_ns
-                    if next_fb <= now:  # missed slots: skip them, keep the grid
-                        next_fb += ((now - next_fb) // period_ns + 1) * period_ns
-                else:
-                    self.core.advance(now)
-                tx = []
-                while self._delayed_tx and self._delayed_tx[0][0] <= now:
-                    tx.append(heapq.heappop(self._delayed_tx)[2])
-            for data in tx:
-                self._send(data)
-            if self.observer is not None:
-                self._observe(self.observer)
+            self._work()
 
     def _catch_up(self, now: int) -> None:
         """``read_at_cycle``: take in every command received up to ``now``, each at its own

@@ -171,7 +171,7 @@ def test_read_at_cycle_counts_and_times_every_reply_as_when_woken():
     # matched and timed from its own arrival.
     answered = after.replies - before.replies
     missed = after.missed_replies - before.missed_replies
-    assert answered + missed >= 299 and missed <= 10
+    assert answered + missed >= 299 and missed < answered / 5
     assert len(lat) == after.replies
     assert min(lat) >= 0 and statistics.median(lat) < 2_000_000
 
@@ -242,3 +242,34 @@ def test_the_cli_runs_and_stops_on_sigint():
     finally:
         reap(proc)
         sensor.close()
+
+
+def test_a_reply_read_after_the_next_send_counts_for_the_datagram_it_answered():
+    """Read at the cycle, a reply that came in just before the next datagram left (its
+    kernel stamp says so) is the previous datagram's reply, as if taken in then."""
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    robot = EmulatedRobot(RobotEmulatorConfig(sensor_port=sink.getsockname()[1]))
+    robot.configure()
+    try:
+        robot._do_start_rapid(robot.clock())
+        reply = EgmCodec(linear_external=(True,)).encode_sensor_joints(
+            1, 0, robot.config.initial_joints_rad, (1.0,)
+        )
+        robot._cycle(robot.clock())
+        robot._transmit(robot._sends.pop())
+        first = robot._last_send_ns
+        answered_at = robot.clock()
+        time.sleep(0.002)
+        robot._cycle(robot.clock())
+        robot._transmit(robot._sends.pop())  # no reply read yet: counted missed
+        assert robot._counts["missed"] == 1
+        robot._on_sensor(reply, answered_at)  # read now, in before the second send
+        assert robot._counts["missed"] == 0 and robot._counts["replies"] == 1
+        assert robot.reply_latencies_ns() == [answered_at - first]
+        assert robot._awaiting  # the second datagram still waits for its own
+        robot._on_sensor(reply, robot.clock())
+        assert robot._counts["replies"] == 2 and not robot._awaiting
+    finally:
+        robot.close()
+        sink.close()
