@@ -15,6 +15,7 @@ clock step) falls back to the read time.
 
 from __future__ import annotations
 
+import select
 import socket
 import struct
 import time
@@ -58,3 +59,21 @@ def recv_stamped(
                 now = max(now - age, not_before)
             break
     return data, (str(src[0]), int(src[1])), now
+
+
+class StampedReader:
+    """:func:`recv_stamped` on one socket, asking a poll object (registered once) whether
+    a datagram waits before each read, so that the last read of a drain is not a ``recv``
+    failing with EAGAIN (an ``OSError`` built and caught every cycle)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self._poll = select.poll()
+        self._poll.register(sock, select.POLLIN)
+
+    def read(
+        self, bufsize: int, clock: Callable[[], int], not_before: int
+    ) -> tuple[bytes, tuple[str, int], int] | None:
+        if not self._poll.poll(0):
+            return None
+        return recv_stamped(self.sock, bufsize, clock, not_before)

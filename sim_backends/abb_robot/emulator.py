@@ -271,6 +271,7 @@ class EmulatedRobot:
         self._prev_send_ns = 0  # the primary datagram before the last
         self._missed_at_send = False  # the last send counted the one before as missed
         self._last_read_ns = 0
+        self._reader: rxstamp.StampedReader | None = None
         self._latency: deque[int] = deque(maxlen=cfg.latency_samples)
         # Every key there from the start: a missing one goes through Counter.__missing__.
         self._counts = Counter[str](
@@ -577,8 +578,11 @@ class EmulatedRobot:
     def _receive_stamped(self, sock: socket.socket) -> None:
         """``read_at_cycle``: every sensor datagram waiting, each at its kernel receive time."""
         since, self._last_read_ns = self._last_read_ns, self.clock()
+        reader = self._reader
+        if reader is None or reader.sock is not sock:
+            reader = self._reader = rxstamp.StampedReader(sock)
         while True:
-            got = rxstamp.recv_stamped(sock, 65536, self.clock, since)
+            got = reader.read(65536, self.clock, since)
             if got is None:
                 return
             self._on_sensor(got[0], got[2])
@@ -692,7 +696,7 @@ class EmulatedRobot:
                 self._x, self._v = self._law.step(
                     self._x, self._v, self._ref, self._v_ref, ramp, dt
                 )
-            if self._law.converged(self._x, self._ref):
+            if still or self._law.converged(self._x, self._ref):
                 self._conv_s += steps * dt
             else:
                 self._conv_s = 0.0
@@ -1008,7 +1012,10 @@ class EmulatedRobot:
         obs = self.observer
         if obs is None:
             return
-        speed = max(*(abs(v) for v in snap.qd_rad_s), abs(snap.track_speed_mps))
+        if self._v == _ZERO7:  # standing (the snapshot's speeds are these)
+            speed = 0.0
+        else:
+            speed = max(*map(abs, snap.qd_rad_s), abs(snap.track_speed_mps))
         now = ("at_rest" if speed < REST_SPEED else "moving", self._mci.name)
         last = self._observed
         if now == last:

@@ -103,23 +103,25 @@ class DeviceHost:
         due: dict[int, int] = {}
         while not self._stop.is_set():
             with self._busy:
-                devices = list(self._devices)
+                devices = self._devices
                 now = self._clock()
-                for d in devices:
-                    if due.get(id(d), 0) <= now:
+                wake = now + int(self.MAX_SLEEP_S * 1e9)
+                for d in list(devices):
+                    key = id(d)
+                    t = due.get(key, 0)
+                    if t <= now:
                         try:
-                            due[id(d)] = d.run_due()
+                            t = due[key] = d.run_due()
                         except BaseException as exc:  # that device stops, as its thread would
                             d.fail(exc)
                             self._remove(d)
+                            continue
+                    wake = min(wake, t)
                 watch: dict[int, Hostable] = {}
-                for d in self._devices:
+                for d in devices:
                     for s in d.watched():
                         watch[s.fileno()] = d
-            wake = min((due.get(id(d), 0) for d in devices if d in self._devices), default=0)
-            if not self._devices:
-                wake = self._clock() + int(self.MAX_SLEEP_S * 1e9)
-            timeout = min(max(0.0, (wake - self._clock()) * 1e-9), self.MAX_SLEEP_S)
+            timeout = max(0.0, (wake - self._clock()) * 1e-9)
             readable, _, _ = select.select(list(watch), [], [], timeout)
             if readable:
                 with self._busy:

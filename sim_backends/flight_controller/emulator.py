@@ -677,6 +677,12 @@ class FlightControllerEmulator:
             self.fail(exc)
 
     def _send(self, link: UdpLink, frames: list[bytes]) -> None:
+        if not frames:
+            return
+        if len(frames) == 1:  # the common case (an IMU sample alone): no batch to build
+            link.write(frames[0])
+            self.datagrams += 1
+            return
         batch = bytearray()
         for f in frames:
             if batch and len(batch) + len(f) > _DATAGRAM_BYTES:

@@ -12,6 +12,7 @@ Tested byte for byte against it (``tests/sim_backends/flight_controller/test_fas
 
 from __future__ import annotations
 
+import operator
 import struct
 from collections.abc import Callable
 from typing import Any
@@ -29,8 +30,9 @@ _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 _V2 = float(mavlink.WIRE_PROTOCOL_VERSION) == 2.0
 
-# Per message class: (field names in wire order with their array lengths, packer, crc extra).
-_Layout = tuple[tuple[tuple[str, int], ...], Callable[..., bytes], int, int]
+# Per message class: (its fields' values in wire order, a flat tuple or with arrays nested
+# where the class has arrays), whether it has arrays, packer, crc extra, message id.
+_Layout = tuple[Callable[[Any], Any], bool, Callable[..., bytes], int, int]
 _LAYOUTS: dict[type, _Layout | None] = {}
 
 
@@ -48,8 +50,11 @@ def _layout(cls: type) -> _Layout | None:
         and arrays is not None
         and not set(unpacker.format) & {"s", "c", "p"}  # characters: pymavlink's own way
     ):
+        getter = operator.attrgetter(*names)
+        one = len(names) == 1
         layout = (
-            tuple(zip(names, arrays, strict=True)),
+            (lambda m: (getter(m),)) if one else getter,
+            any(arrays),
             unpacker.pack,
             int(cls.crc_extra),  # type: ignore[attr-defined]
             int(cls.id),  # type: ignore[attr-defined]
@@ -63,14 +68,10 @@ def pack(mav: Any, msg: MAVLinkMessage) -> bytes:
     layout = _layout(type(msg))
     if layout is None or _crc is None or not _V2 or mav.signing.sign_outgoing:
         return framing.pack(mav, msg)
-    fields, packer, crc_extra, msg_id = layout
-    values: list[Any] = []
-    for name, n in fields:
-        v = getattr(msg, name)
-        if n:
-            values.extend(v)
-        else:
-            values.append(v)
+    get, has_arrays, packer, crc_extra, msg_id = layout
+    values = get(msg)  # one C call for every field
+    if has_arrays:
+        values = [x for v in values for x in (v if isinstance(v, list | tuple) else (v,))]
     payload = packer(*values)
     payload = payload.rstrip(b"\x00") or payload[:1]
     header = _HEADER.pack(

@@ -162,6 +162,7 @@ class StewartEmulator:
         self._delayed_rx: list[tuple[int, int, bytes, Address]] = []
         self._delayed_tx: list[tuple[int, int, bytes]] = []
         self._last_read_ns = 0
+        self._reader: rxstamp.StampedReader | None = None
         self._n = 0
         _fk.warm_up()
         self._fk = PlatformFk(self.config.controller.geometry)
@@ -449,8 +450,11 @@ class StewartEmulator:
         if not self.config.read_at_cycle or sock is None:
             return
         since, self._last_read_ns = self._last_read_ns, now
+        reader = self._reader
+        if reader is None or reader.sock is not sock:
+            reader = self._reader = rxstamp.StampedReader(sock)
         while True:
-            got = rxstamp.recv_stamped(sock, 2048, self._clock, since)
+            got = reader.read(2048, self._clock, since)
             if got is None:
                 break
             self._accept(*got, queue_all=True)

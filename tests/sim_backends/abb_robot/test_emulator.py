@@ -124,16 +124,18 @@ def test_abb_defaults_make_a_streaming_client_far_too_slow_and_stop_after_condti
     cfg = RobotEmulatorConfig(sensor_port=sensor.port, read_at_cycle=read_at_cycle)
     start = RobotEmulatorConfig().initial_joints_rad
     target = (start[0] + 0.2, *start[1:])
-    with EmulatedRobot(cfg) as robot:
-        sensor.serve(250, target)  # one second
-        moved = robot.joints().q_rad[0] - start[0]
-        assert 0.0 < moved <= math.radians(1.0) * 1.01
-        # Hold a still target: converged after CondTime, the motion ends.
-        here = robot.joints().q_rad
-        sensor.serve(350, here)
-        st = robot.status()
-        assert st.mci is MciState.STOPPED and st.convergence_met
-    sensor.close()
+    try:  # the socket is closed whatever the outcome (a leak would fail a later test)
+        with EmulatedRobot(cfg) as robot:
+            sensor.serve(250, target)  # one second
+            moved = robot.joints().q_rad[0] - start[0]
+            assert 0.0 < moved <= math.radians(1.0) * 1.01
+            # Hold a still target: converged after CondTime, the motion ends.
+            here = robot.joints().q_rad
+            sensor.serve(350, here)
+            st = robot.status()
+            assert st.mci is MciState.STOPPED and st.convergence_met
+    finally:
+        sensor.close()
 
 
 @pytest.mark.parametrize("read_at_cycle", [False, True], ids=["wake", "read-at-cycle"])
