@@ -63,8 +63,8 @@ from enum import IntEnum
 
 import numpy as np
 
+from controller.stewart_fast import FastGeometry
 from controller.stewart_kinematics import rpy_from_rotation
-from drivers.stewart.fastgeom import FastGeometry
 from drivers.stewart.protocol import (
     SEQ_MODULUS,
     CommandFrame,

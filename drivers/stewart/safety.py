@@ -37,6 +37,7 @@ from enum import IntEnum
 import numpy as np
 
 from controller.motion_limits import braking_speed_bound
+from controller.stewart_fast import FastGeometry
 from controller.stewart_kinematics import (
     StewartGeometry,
     check_pose,
@@ -44,7 +45,6 @@ from controller.stewart_kinematics import (
     limit_leg_step,
 )
 from drivers.stewart import fastlimits
-from drivers.stewart.fastgeom import FastGeometry
 from drivers.stewart.protocol import SEQ_MODULUS
 from hilmsg.errors import ConfigError
 from hilmsg.frames import Joints6
@@ -140,7 +140,7 @@ ACCEPTED = TargetVerdict(True)
 class TargetChecker:
     """Verdicts on successive loop targets (keeps the previous one to check speeds).
 
-    The geometry check runs compiled first (``fast``, :mod:`drivers.stewart.fastgeom`):
+    The geometry check runs compiled first (``fast``, :mod:`controller.stewart_fast`):
     a pose it finds clearly inside every limit is accepted; any other is judged by the
     reference functions, whose verdict and reasons are the target's.
     """

@@ -1,11 +1,12 @@
-"""Compiled Stewart geometry for the driver's hot paths: FK and the pose figures, per call µs.
+"""Compiled Stewart geometry for the hot paths: FK and the pose figures, per call µs.
 
-The driver solves a deck pose from leg lengths at the stream rate twice over: for every
-ENGAGE target it is sent (:class:`~drivers.stewart.safety.TargetChecker`: FK, then joint
-cones and conditioning) and for every feedback it publishes (the pose by FK). With
-:func:`controller.stewart_kinematics.forward_kinematics` and
-:func:`~controller.stewart_kinematics.check_pose` that is ~0.1–0.3 ms of numpy calls on
-six-element arrays each time (BENCHMARKS.md, "hilgw bench stewart"); compiled it is a
+The loop checks every deck pose it commands (the figures of
+:func:`~controller.stewart_kinematics.check_pose`), and the Stewart driver solves a deck
+pose from leg lengths at the stream rate twice over: for every ENGAGE target it is sent
+(its target checker: FK, then joint cones and conditioning) and for every feedback it
+publishes (the pose by FK). With :func:`controller.stewart_kinematics.forward_kinematics`
+and :func:`~controller.stewart_kinematics.check_pose` that is ~0.1-0.3 ms of numpy calls
+on six-element arrays each time (BENCHMARKS.md, "hilgw bench stewart"); compiled it is a
 few µs, and it runs without the interpreter lock.
 
 These kernels are the very same algorithms as the reference functions, step for step
@@ -15,7 +16,7 @@ the verdict on their own: :func:`pose_passes` accepts a pose only when every fig
 inside its limit by :data:`MARGIN` or more, and a caller that gets ``False`` asks the
 reference functions, whose verdict and reasons it then uses. So a refusal (and any pose
 near a limit) is always decided by the reference code, and the checks are as strong as
-before; tests compare both over many poses (``tests/drivers/stewart/test_fastgeom.py``).
+before; tests compare both over many poses (``tests/controller/test_stewart_fast.py``).
 """
 
 from __future__ import annotations

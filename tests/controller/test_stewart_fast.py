@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from controller.stewart_fast import FastGeometry
 from controller.stewart_kinematics import (
     StewartGeometry,
     check_pose,
@@ -14,7 +15,6 @@ from controller.stewart_kinematics import (
     leg_lengths,
     rotation_from_rpy,
 )
-from drivers.stewart.fastgeom import FastGeometry
 from drivers.stewart.safety import SafetyParams, TargetChecker
 from hilmsg.stewart import StewartCommand, StewartLegTarget
 
