@@ -21,8 +21,13 @@ Field types and their encoding:
 ``float | None``               uint8 present flag + float64 (0.0 when absent)
 =============================  ==============================================
 
-The layout is compiled once per class into :mod:`struct` formats; a message
-with only fixed-size fields packs in a single ``struct.pack`` call. The schema
+The layout is compiled once per class into :mod:`struct` formats, and from them
+into one encoding and one decoding function per class (Python source generated
+from the layout, as :mod:`dataclasses` builds ``__init__``: straight-line field
+access, no per-field interpretation); a message with only fixed-size fields packs
+in a single ``struct.pack`` call. The interpreting ``_Layout.encode`` /
+``_Layout.decode`` stay the reference the generated ones are tested against
+(byte for byte, and the same errors). The schema
 name and version also travel in the Zenoh encoding (``schema`` below), so a
 subscriber can refuse a mismatch before decoding. Why not protobuf or JSON: a
 fixed ``struct`` encodes in ~0.5 µs and decodes in ~0.3 µs against protobuf's
@@ -75,11 +80,11 @@ class Message:
         return f"hil.{cls.__name__}.v{cls.VERSION}"
 
     def encode(self) -> bytes:
-        return _layout(type(self)).encode(self)
+        return _layout(type(self)).encoder(self)
 
     @classmethod
     def decode(cls, data: bytes | bytearray | memoryview) -> Self:
-        return _layout(cls).decode(bytes(data))  # type: ignore[return-value]
+        return _layout(cls).decoder(bytes(data))  # type: ignore[return-value]
 
 
 M = TypeVar("M", bound=Message)
@@ -160,6 +165,10 @@ class _Layout:
         if len(self.segments) == 1 and not isinstance(self.segments[0], _Var):
             self.fast = self.segments[0]
         self.field_names = [f.name for f in fields]
+        self.encoder: Callable[[Message], bytes] = self.encode
+        self.decoder: Callable[[bytes], Message] = self.decode
+        if all(f.init for f in fields):
+            self.encoder, self.decoder = _generate(self)
 
     # Encoding ---------------------------------------------------------------------------
     def encode(self, msg: Message) -> bytes:
@@ -259,6 +268,152 @@ class _Layout:
             raise DecodeError(f"{name}: {len(data) - offset} trailing bytes")
         result: Message = self.cls(**kwargs)
         return result
+
+
+def _generate(layout: _Layout) -> tuple[Callable[[Message], bytes], Callable[[bytes], Message]]:
+    """Straight-line encode and decode functions for ``layout``'s class: the same bytes and
+    the same errors as :meth:`_Layout.encode` / :meth:`_Layout.decode`, ~3x faster."""
+    name = layout.cls.__name__
+    env: dict[str, Any] = {
+        "HEADER": layout.header,
+        "HEADER_SIZE": HEADER_SIZE,
+        "U16": _U16,
+        "struct": struct,
+        "DecodeError": DecodeError,
+        "cls": layout.cls,
+        "check_header": _check_header,
+    }
+    enc = ["def encode(m):", "    parts = [HEADER]"]
+    dec = [
+        "def decode(data):",
+        "    if data[:HEADER_SIZE] != HEADER:",
+        "        check_header(cls, data)",
+        "    off = HEADER_SIZE",
+        "    try:",
+    ]
+    args: list[str] = []  # the constructor's arguments, in field order
+    post: list[str] = []  # enum conversions, after the unpacking
+    for k, seg in enumerate(layout.segments):
+        if isinstance(seg, _Var):
+            f = seg.name
+            if seg.kind == "str":
+                enc += [
+                    f"    raw = str(m.{f}).encode('utf-8')",
+                    "    if len(raw) > 0xFFFF:",
+                    "        raw = raw[:0xFFFF]",
+                    "    parts.append(U16.pack(len(raw)) + raw)",
+                ]
+                dec += [
+                    "        (n,) = U16.unpack_from(data, off)",
+                    "        off += 2",
+                    "        raw = data[off : off + n]",
+                    "        if len(raw) != n:",
+                    f"            raise DecodeError({name + '.' + f + ': truncated string'!r})",
+                    f"        v_{f} = raw.decode('utf-8')",
+                    "        off += n",
+                ]
+            else:
+                enc += [
+                    f"    seq = tuple(float(v) for v in m.{f})",
+                    "    if len(seq) > 0xFFFF:",
+                    f"        raise ValueError(f'{f}: too many values ({{len(seq)}})')",
+                    "    parts.append(U16.pack(len(seq)) + struct.pack(f'<{len(seq)}d', *seq))",
+                ]
+                dec += [
+                    "        (n,) = U16.unpack_from(data, off)",
+                    "        off += 2",
+                    f"        v_{f} = struct.unpack_from(f'<{{n}}d', data, off)",
+                    "        off += 8 * n",
+                ]
+            args.append(f"v_{f}")
+            continue
+        fixed, st = seg
+        env[f"st{k}"] = st
+        values: list[str] = []
+        i = 0
+        dec += [f"        s{k} = st{k}.unpack_from(data, off)", f"        off += {st.size}"]
+        for f, width, kind, enum_cls in zip(
+            fixed.names, fixed.widths, fixed.kinds, fixed.enums, strict=True
+        ):
+            if kind == "tuple":
+                enc += [
+                    f"    t_{f} = m.{f}",
+                    f"    if len(t_{f}) != {width}:",
+                    f"        raise ValueError("
+                    f"f'{f}: expected {width} values, got {{len(t_{f})}}')",
+                ]
+                values.append(f"*t_{f}")
+                args.append(f"s{k}[{i}:{i + width}]")
+                i += width
+            elif kind == "optfloat":
+                values += [f"m.{f} is not None", f"0.0 if m.{f} is None else m.{f}"]
+                args.append(f"(s{k}[{i + 1}] if s{k}[{i}] else None)")
+                i += 2
+            elif kind == "enum":
+                assert enum_cls is not None
+                env[f"E_{f}"] = enum_cls
+                env[f"M_{f}"] = {int(e): e for e in enum_cls}  # a dict lookup, not E(value)
+                values.append(f"int(m.{f})")
+                post += [
+                    f"    e_{f} = M_{f}.get(s{k}[{i}])",
+                    f"    if e_{f} is None:",
+                    "        try:",
+                    f"            E_{f}(s{k}[{i}])",
+                    "        except ValueError as exc:",
+                    f"            raise DecodeError(f'{name}.{f}: {{exc}}') from exc",
+                ]
+                args.append(f"e_{f}")
+                i += 1
+            else:
+                values.append(f"m.{f}")
+                args.append(f"s{k}[{i}]")
+                i += 1
+        enc += [
+            "    try:",
+            f"        parts.append(st{k}.pack({', '.join(values)}))",
+            "    except struct.error as exc:",
+            f"        raise ValueError(f'{name}: cannot encode: {{exc}}') from exc",
+        ]
+    enc.append("    return b''.join(parts)")
+    dec += [
+        "    except struct.error as exc:",
+        f"        raise DecodeError(f'{name}: truncated ({{len(data)}} bytes): {{exc}}') from exc",
+        "    except UnicodeDecodeError as exc:",
+        f"        raise DecodeError(f'{name}: bad UTF-8: {{exc}}') from exc",
+        "    if off != len(data):",
+        f"        raise DecodeError(f'{name}: {{len(data) - off}} trailing bytes')",
+        *post,
+    ]
+    cls = layout.cls
+    if hasattr(cls, "__slots__") and not hasattr(cls, "__post_init__"):
+        # The frozen dataclass's __init__ sets each field through object.__setattr__; the
+        # slots' own descriptors do the same store without the per-field lookups.
+        dec.append("    o = new(cls)")
+        for fname, arg in zip(layout.field_names, args, strict=True):
+            env[f"set_{fname}"] = cls.__dict__[fname].__set__
+            dec.append(f"    set_{fname}(o, {arg})")
+        dec.append("    return o")
+        env["new"] = object.__new__
+    else:
+        dec.append(f"    return cls({', '.join(args)})")
+    exec("\n".join(enc), env)  # source built above from the class's own layout
+    exec("\n".join(dec), env)
+    return env["encode"], env["decode"]
+
+
+def _check_header(cls: type[Message], data: bytes) -> None:
+    """Raise the reference decoder's error for a header that is not ``cls``'s own."""
+    name = cls.__name__
+    if len(data) < HEADER_SIZE:
+        raise DecodeError(f"{name}: message too short ({len(data)} bytes)")
+    magic, type_id, version = _HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise DecodeError(f"{name}: bad magic {magic:#04x}")
+    if type_id != cls.TYPE_ID:
+        raise DecodeError(f"{name}: type id {type_id:#06x} is not {cls.TYPE_ID:#06x}")
+    if version != cls.VERSION:
+        raise DecodeError(f"{name}: schema version {version}, expected {cls.VERSION}")
+    raise AssertionError("unreachable: the header matched")  # pragma: no cover
 
 
 def _field_spec(name: str, hint: Any) -> tuple[str, int, str, Any] | _Var:
