@@ -280,6 +280,10 @@ class FastGeometry:
         it, ok, residual = _fk_kernel(self._a, self._b, target, p0, R0, tol, max_iter, p, R)
         return FkResult(p, R, it, ok, residual)
 
+    def lengths(self) -> FloatArray:
+        """The leg lengths of the pose of the last :meth:`pose_passes` (a copy)."""
+        return self._fig[0].copy()
+
     def pose_passes(self, p: FloatArray, R: FloatArray) -> bool:
         """Every figure of :func:`~controller.stewart_kinematics.check_pose` inside its limit
         by :data:`MARGIN`. False is no verdict: ask ``check_pose``."""

@@ -60,6 +60,7 @@ from controller.planner import Quintic1D, RelativeApproach
 from controller.robot.ik import IkResult, IkState, RealTimeIk
 from controller.scenario import FlightScenario
 from controller.scenario_spec import ScenarioSpec, flight_scenario
+from controller.stewart_fast import FastGeometry
 from controller.stewart_kinematics import check_pose, leg_lengths, rotation_from_rpy
 from controller.vehicle import Idx, VehicleModel, euler_rates
 from gateway.cell import CellGeometry
@@ -399,6 +400,9 @@ class CellLoop:
         self.ik: RealTimeIk = geom.new_ik()
         self.check_pool: Executor | None = None  # set by run_loop: checks in another process
         self.allocator = DeckAllocator(geom)
+        # The platform check of every cycle, compiled: a pose clearly inside every limit
+        # passes in µs; any other is judged by check_pose itself (its verdict and reasons).
+        self._platform_fast = FastGeometry(geom.platform)
         self._offsets = OffsetHistory()  # the allocation's shift of the head, per cycle
         self._behind_since_ns: int | None = None  # the head beyond the tracking limits since
         k = self.keys
@@ -601,6 +605,8 @@ class CellLoop:
             allocator(geom.mapping.deck_target(X_WD))
             check_pose(geom.platform, Xp[:3, 3], Xp[:3, :3])
             leg_lengths(geom.platform, Xp[:3, 3], Xp[:3, :3])
+            self._platform_fast.warm_up()
+            self._platform_lengths(Xp)
             MissionEvent(0, 0, 0.0, Phase.IDLE, Phase.PREPARE, "warm-up").encode()
             self._warmed.add(kind)
         log.info(
@@ -942,21 +948,25 @@ class CellLoop:
         t3 = timer()
         laps[4] += t3 - t2
         self.robot_verdict = res.verdict
-        pc = check_pose(self.geom.platform, Xp[:3, 3], Xp[:3, :3])
-        self.stewart_verdict = pc.verdict
+        lengths = self._platform_lengths(Xp)
+        pc = None
+        if lengths is None:  # not clearly inside every limit: the reference decides
+            pc = check_pose(self.geom.platform, Xp[:3, 3], Xp[:3, :3])
+        self.stewart_verdict = Verdict.REACHABLE if pc is None else pc.verdict
         refused = ""
         if not res.send:
             refused = "robot target unreachable: " + "; ".join(res.reasons)
         elif behind := self._behind(res):
             refused = behind
-        elif not pc.ok:
+        elif pc is not None and not pc.ok:
             refused = "platform pose refused: " + "; ".join(pc.reasons)
         if refused:
             laps[5] += timer() - t3
             self._hold_all(park=False)
             self.abort(refused)
             return
-        lengths = leg_lengths(self.geom.platform, Xp[:3, 3], Xp[:3, :3])
+        if lengths is None:
+            lengths = leg_lengths(self.geom.platform, Xp[:3, 3], Xp[:3, :3])
         prev = self._prev_lengths
         speeds = np.zeros(6) if prev is None else (lengths - prev) / (steps * self.dt)
         laps[5] += timer() - t3
@@ -974,6 +984,19 @@ class CellLoop:
             self.detail = f"'{sc.scenario.name}' complete"
             self.event(Phase.HOLD, f"scenario complete after {self.t_s:.1f} s")
         laps[5] += timer() - t4
+
+    def _platform_lengths(self, Xp: np.ndarray) -> np.ndarray | None:
+        """The leg lengths of platform pose ``Xp`` when it passes every check of
+        :func:`check_pose` clearly (compiled figures, each inside its limit by
+        ``controller.stewart_fast.MARGIN``); None when the reference must judge it."""
+        fast = self._platform_fast
+        p = np.ascontiguousarray(Xp[:3, 3])
+        R = np.ascontiguousarray(Xp[:3, :3])
+        if not (math.isfinite(float(p.sum())) and math.isfinite(float(R.sum()))):
+            return None
+        if not fast.pose_passes(p, R):
+            return None
+        return fast.lengths()
 
     def _send_robot(
         self, q: np.ndarray, qd: np.ndarray, verdict: Verdict, hold: bool = False

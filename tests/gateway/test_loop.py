@@ -162,3 +162,33 @@ def test_a_robot_that_catches_up_within_the_tracking_limits_flies_on():
     cell = _fly_paper_with_the_target_jumping(0.01)
     assert cell.loop.mode == Mode.DONE
     assert (Phase.APPROACH, Phase.TOUCHDOWN) in [(e.from_phase, e.to_phase) for e in cell.events]
+
+
+def test_the_compiled_platform_check_sends_the_reference_lengths_and_leaves_refusals_to_it():
+    from controller.stewart_kinematics import check_pose, leg_lengths
+
+    cell = PerfectCell()
+    loop, geom = cell.loop, cell.geom.platform
+    rng = np.random.default_rng(3)
+    passed = refused = 0
+    for _ in range(300):
+        Xp = np.eye(4)
+        Xp[:3, 3] = geom.neutral_p_PD + rng.normal(0.0, 0.15, 3)
+        a = rng.normal(0.0, 0.15, 3)
+        c, s = np.cos(a), np.sin(a)
+        Rz = np.array([[c[2], -s[2], 0], [s[2], c[2], 0], [0, 0, 1]])
+        Ry = np.array([[c[1], 0, s[1]], [0, 1, 0], [-s[1], 0, c[1]]])
+        Rx = np.array([[1, 0, 0], [0, c[0], -s[0]], [0, s[0], c[0]]])
+        Xp[:3, :3] = Rz @ Ry @ Rx
+        ref = check_pose(geom, Xp[:3, 3], Xp[:3, :3])
+        got = loop._platform_lengths(Xp)
+        if got is None:
+            refused += 1  # the cycle asks check_pose, whatever its verdict
+            continue
+        passed += 1
+        assert ref.ok, ref.reasons  # never passes a pose the reference refuses
+        np.testing.assert_allclose(got, leg_lengths(geom, Xp[:3, 3], Xp[:3, :3]), atol=1e-12)
+    bad = np.eye(4)
+    bad[0, 3] = math.nan
+    assert loop._platform_lengths(bad) is None
+    assert passed > 30 and refused > 30  # both sides of the limits were tried
