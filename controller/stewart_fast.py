@@ -282,7 +282,7 @@ class FastGeometry:
 
     def lengths(self) -> FloatArray:
         """The leg lengths of the pose of the last :meth:`pose_passes` (a copy)."""
-        return self._fig[0].copy()
+        return np.array(self._fig[0], dtype=np.float64)
 
     def pose_passes(self, p: FloatArray, R: FloatArray) -> bool:
         """Every figure of :func:`~controller.stewart_kinematics.check_pose` inside its limit
