@@ -33,11 +33,14 @@ literal, serialised by pydantic-core in Rust, where formatting the floats costs 
 Python's), byte for byte the text :func:`to_json` writes for the decoded message (tested
 on every type): 3–12 µs a message instead of 15–40.
 
-Threads: the bus callback only appends to a bounded queue (never blocks the
-transport's thread; a full queue drops the message and counts it); one
-writer thread encodes, writes and flushes, in batches every ``min(50 ms, flush_period_s
-/ 4)`` while a recording is open, asleep otherwise. ``start``/``stop`` enqueue a
-marker and return (``stop`` withdraws the subscription: an undeclaration, no I/O).
+Threads: none of the bus. The subscription is a ring the writer thread drains itself
+(``Bus.poll_raw``: no thread woken, no Python callback per sample; ``rx_ns`` is the
+time of the drain, within a tick of the arrival). The writer takes every waiting sample,
+encodes, writes and flushes, in batches every ``min(20 ms, flush_period_s / 4)`` while a
+recording is open, asleep otherwise; its queue is bounded (a full queue drops the excess
+and counts it). ``start``/``stop`` take what the ring holds (it belongs to the run that
+ends), enqueue a marker and return (``stop`` then withdraws the subscription: an
+undeclaration, no I/O).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import enum
+import io
 import json
 import logging
 import math
@@ -63,7 +67,7 @@ from typing import IO, Any
 
 from pydantic_core import to_json as _to_json
 
-from hilmsg.bus import Bus, Subscription
+from hilmsg.bus import Bus, RawPoller
 from hilmsg.codec import Message, decode_any, registered_types
 from hilmsg.errors import DecodeError
 from hilmsg.keys import Keys
@@ -71,6 +75,7 @@ from hilmsg.keys import Keys
 log = logging.getLogger(__name__)
 
 RECORDING_NAME = "recording.mcap"
+_TICK_S = 0.02  # the writer's period while recording: samples wait in the ring until then
 METADATA_NAME = "hil-gateway"
 PROFILE = ""  # no ROS profile: plain JSON channels
 _PLAUSIBLE_NS = 60_000_000_000
@@ -373,16 +378,6 @@ def encode_payload(payload: bytes) -> tuple[type[Message], bytes, int | None, in
 # --- the recorder ------------------------------------------------------------------------------
 
 
-class _Declaring:
-    """Stands for the subscription while it is being declared (its first samples count)."""
-
-    def close(self) -> None:
-        pass
-
-
-_DECLARING = _Declaring()
-
-
 @dataclass(frozen=True)
 class RecorderStats:
     recording: Path | None  # the MCAP file open now
@@ -417,6 +412,72 @@ def _slug(label: str) -> str:
     return s[:60] or "run"
 
 
+_CHUNK_SIZE = 4 << 20
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # MCAP Message record: opcode, length, then fields
+_MESSAGE_FIELDS = 22  # channel id, sequence, log time, publish time
+
+
+class _FastMessages:
+    """``Writer.add_message`` of mcap 1.x, the same bytes at a third of the cost: one packed
+    header and one write per message into the open chunk, with the same bookkeeping (chunk
+    message index and times, the file's statistics) in the writer's own objects. Built only
+    on a writer whose internals are the ones this knows (:meth:`of`), else the caller keeps
+    ``Writer.add_message``. Tested byte for byte against it."""
+
+    def __init__(self, writer: Any, chunk_size: int) -> None:
+        self._chunk = writer._Writer__chunk_builder
+        self._stats = writer._Writer__statistics
+        self._finalize = writer._Writer__maybe_finalize_chunk
+        self._chunk_size = chunk_size
+        from mcap.records import MessageIndex
+
+        self._index_cls = MessageIndex
+
+    @classmethod
+    def of(cls, writer: Any, chunk_size: int) -> _FastMessages | None:
+        try:
+            fast = cls(writer, chunk_size)
+            chunk, stats = fast._chunk, fast._stats
+            ok = (
+                chunk is not None
+                and isinstance(chunk.record_writer._buffer, io.BytesIO)
+                and isinstance(chunk.message_indices, dict)
+                and isinstance(chunk.num_messages, int)
+                and isinstance(stats.channel_message_counts, dict)
+                and isinstance(stats.message_count, int)
+                and writer._Writer__chunk_size == chunk_size
+            )
+        except AttributeError:
+            return None
+        return fast if ok else None
+
+    def add(self, channel_id: int, log_time: int, data: bytes, publish: int, seq: int) -> None:
+        chunk = self._chunk
+        stats = self._stats
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        stats.message_end_time = max(stats.message_end_time, log_time)
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        chunk.message_end_time = max(chunk.message_end_time, log_time)
+        buf = chunk.record_writer._buffer  # replaced by the chunk's reset: look it up each time
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = self._index_cls(
+                channel_id=channel_id, records=[]
+            )
+        index.records.append((log_time, buf.tell()))
+        chunk.num_messages += 1
+        buf.write(
+            _MESSAGE_HEAD.pack(5, _MESSAGE_FIELDS + len(data), channel_id, seq, log_time, publish)
+        )
+        buf.write(data)
+        if buf.tell() > self._chunk_size:
+            self._finalize()
+
+
 class _File:
     """One open MCAP recording (writer thread only)."""
 
@@ -427,13 +488,14 @@ class _File:
         self.path = path
         self.offset_ns = offset_ns
         self.stream: IO[bytes] = open(path, "wb")  # noqa: SIM115
-        self.writer = Writer(self.stream, compression=CompressionType.ZSTD, chunk_size=4 << 20)
+        self.writer = Writer(self.stream, compression=CompressionType.ZSTD, chunk_size=_CHUNK_SIZE)
         self.writer.start(profile=PROFILE, library="hil-gateway recorder")
         meta = {"label": label, "monotonic_to_unix_ns": str(offset_ns), **metadata}
         self.writer.add_metadata(METADATA_NAME, meta)
         self.schemas: dict[type[Message], int] = {}
         self.channels: dict[tuple[str, int], int] = {}
         self.dirty = False
+        self._fast = _FastMessages.of(self.writer, _CHUNK_SIZE)
         self.flush_now()
 
     def channel(self, key: str, cls: type[Message] | None) -> int:
@@ -456,28 +518,37 @@ class _File:
 
     def write(self, key: str, payload: bytes, rx_ns: int) -> bool:
         """Write one bus sample; False when it had to be kept raw."""
-        log_time = rx_ns + self.offset_ns
-        try:
-            cls, text, stamp, seq = encode_payload(payload)
-        except (DecodeError, ValueError, TypeError):
-            self.writer.add_message(self.channel(key, None), log_time, payload, log_time)
+        return self.write_many([(key, payload, rx_ns)]) == 0
+
+    def write_many(self, samples: list[tuple[str, bytes, int]]) -> int:
+        """Write bus samples in order; returns how many had to be kept raw."""
+        offset = self.offset_ns
+        add = self._fast.add if self._fast is not None else self.writer.add_message
+        channel = self.channel
+        channels = self.channels
+        raw = 0
+        for key, payload, rx_ns in samples:
+            log_time = rx_ns + offset
+            try:
+                cls, text, stamp, seq = encode_payload(payload)
+            except (DecodeError, ValueError, TypeError):
+                add(channel(key, None), log_time, payload, log_time, 0)
+                raw += 1
+                continue
+            # The sender's stamp when it is on this host's monotonic clock (within a minute of
+            # the arrival); otherwise (another clock, a bug) the arrival time stands in for it.
+            if stamp is not None and abs(stamp - rx_ns) < _PLAUSIBLE_NS:
+                publish = stamp + offset
+                publish = max(publish, 0)
+            else:
+                publish = log_time
+            ch = channels.get((key, cls.TYPE_ID))
+            if ch is None:
+                ch = channel(key, cls)
+            add(ch, log_time, text, publish, seq & 0xFFFFFFFF)
+        if samples:
             self.dirty = True
-            return False
-        # The sender's stamp when it is on this host's monotonic clock (within a minute of the
-        # arrival); otherwise (another clock, a bug) the arrival time stands in for it.
-        if stamp is not None and abs(stamp - rx_ns) < _PLAUSIBLE_NS:
-            publish = stamp + self.offset_ns
-        else:
-            publish = log_time
-        self.writer.add_message(
-            self.channel(key, cls),
-            log_time,
-            text,
-            max(publish, 0),
-            sequence=seq & 0xFFFFFFFF,
-        )
-        self.dirty = True
-        return True
+        return raw
 
     def flush_now(self) -> None:
         self.writer.flush()  # type: ignore[no-untyped-call]  # closes the chunk, flushes
@@ -531,13 +602,13 @@ class Recorder:
         # atomic: the bus thread appends, the writer takes). Bounded by ``queue_size``.
         self._queue: deque[tuple[str, bytes, int] | _Start | _Stop | _Close] = deque()
         self._queue_size = queue_size
+        self._ring_size = 65536  # samples waiting for the writer's next tick (~40 s of a flight)
         self._wake = threading.Event()  # a marker was queued: the writer acts at once
         self._active = False
         self._current: Path | None = None
         self._lock = threading.Lock()
         self._sub_lock = threading.Lock()  # declaring / withdrawing the subscription
-        self._sub: Subscription | None = None
-        self._pending: deque[tuple[str, bytes, int]] = deque(maxlen=queue_size)
+        self._sub: RawPoller | None = None
         self._thread: threading.Thread | None = None
         self._attached = False
         self.messages = 0
@@ -569,14 +640,11 @@ class Recorder:
         """
         with self._sub_lock:
             if self._sub is None:
-                # Set before samples can come in: the callback holds them from the first.
-                self._sub = _DECLARING
-                try:
-                    sub = self._bus.subscribe_raw(self.keys.everything, self._on_sample)
-                except BaseException:
-                    self._sub = None
-                    raise
-                self._sub = sub
+                # The samples wait in the subscription's ring until the writer takes them
+                # (:meth:`_pull`), those before the start included: they are the run's.
+                sub = self._bus.poll_raw(self.keys.everything, self._ring_size)
+                with self._lock:
+                    self._sub = sub
 
     def _release(self) -> None:
         """Withdraw the subscription unless a recording is open."""
@@ -585,7 +653,6 @@ class Recorder:
                 if self._active or self._sub is None:
                     return
                 sub, self._sub = self._sub, None
-                self._pending.clear()
             sub.close()
 
     def start(self, label: str = "run", path: Path | None = None) -> Path:
@@ -607,9 +674,10 @@ class Recorder:
             path = run_dir / RECORDING_NAME
         meta = {**self._metadata, "started_unix_ns": str(self._wall())}
         with self._lock:
+            if self._active:
+                self._pull_locked()  # what came in so far belongs to the run that ends here
+            # What came in since prepare() is pulled after this marker: into this run.
             self._queue.append(_Start(Path(path), label, meta))
-            self._queue.extend(self._pending)  # what came in since prepare(), in order
-            self._pending.clear()
             self._active = True
             self._current = Path(path)
         self._wake.set()
@@ -623,6 +691,9 @@ class Recorder:
             if not self._active:
                 current = None
             else:
+                # Every sample received until now goes into the run (withdrawing the
+                # subscription below discards what its ring still holds).
+                self._pull_locked()
                 self._active = False
                 current, self._current = self._current, None
                 self._queue.append(_Stop())
@@ -661,21 +732,27 @@ class Recorder:
             last_error=self.last_error,
         )
 
-    # --- transport thread ------------------------------------------------------------------
+    # --- taking the samples -----------------------------------------------------------------
 
-    def _on_sample(self, key: str, payload: bytes, rx_ns: int) -> None:
-        if not self._active:
-            # Prepared, not yet started (between the subscription and the start): held for
-            # the recording about to open, so that nothing answering the ARM is lost.
-            with self._lock:
-                if not self._active:
-                    if self._sub is not None:
-                        self._pending.append((key, payload, rx_ns))
-                    return
-        if len(self._queue) >= self._queue_size:
-            self.dropped += 1
+    def _pull_locked(self) -> None:
+        """Move every sample waiting in the subscription's ring to the queue (``_lock`` held,
+        a recording open: before it opens they wait in the ring for it). A full queue drops
+        the excess and counts it."""
+        sub = self._sub
+        if sub is None or not self._active:
             return
-        self._queue.append((key, payload, rx_ns))
+        got = sub.drain(self._mono())
+        if not got:
+            return
+        room = self._queue_size - len(self._queue)
+        if len(got) > room:
+            self.dropped += len(got) - max(room, 0)
+            got = got[: max(room, 0)]
+        self._queue.extend(got)
+
+    def _pull(self) -> None:
+        with self._lock:
+            self._pull_locked()
 
     # --- writer thread ---------------------------------------------------------------------
 
@@ -698,27 +775,39 @@ class Recorder:
             except Exception as exc:
                 self._fail("on_closed callback", exc)
 
+    def _write(self, batch: list[tuple[str, bytes, int]]) -> None:
+        f = self._open
+        if f is None or not batch:
+            return
+        try:
+            self.raw_messages += f.write_many(batch)
+            self.messages += len(batch)
+        except Exception as exc:
+            self._fail("write", exc)
+
     def _run(self) -> None:
         """Batches: asleep without a recording (until a marker wakes it), otherwise awake
-        every ``min(50 ms, flush_period_s / 4)`` to write what came in and flush on time."""
+        every ``min(20 ms, flush_period_s / 4)`` to take what came in (the ring's samples,
+        stamped then: ``rx_ns`` within a tick of the arrival), write it and flush on time."""
         period_ns = int(self.flush_period_s * 1e9)
-        tick = min(0.05, self.flush_period_s / 4)
+        tick = min(_TICK_S, self.flush_period_s / 4)
         last_flush = self._mono()
         q = self._queue
         while True:
             self._wake.wait(tick if self._open is not None else None)
             self._wake.clear()
+            self._pull()
             while q:
+                batch: list[tuple[str, bytes, int]] = []
                 item = q.popleft()
+                while isinstance(item, tuple):
+                    batch.append(item)
+                    if not q:
+                        break
+                    item = q.popleft()
+                self._write(batch)
                 if isinstance(item, tuple):
-                    f = self._open
-                    if f is not None:
-                        try:
-                            if not f.write(*item):
-                                self.raw_messages += 1
-                            self.messages += 1
-                        except Exception as exc:
-                            self._fail("write", exc)
+                    pass
                 elif isinstance(item, _Start):
                     self._close_open()
                     try:

@@ -135,6 +135,7 @@ class Bus(Protocol):
         self, key: str, callback: Callable[[str, bytes, int], None]
     ) -> Subscription: ...
     def poller(self, key: str, cls: type[M], capacity: int = 64) -> Poller[M]: ...
+    def poll_raw(self, key: str, capacity: int = 65536) -> RawPoller: ...
     def declare_alive(self, key: str) -> None: ...
     def watch_alive(self, key: str, callback: Callable[[str, bool], None]) -> None: ...
     def close(self) -> None: ...
@@ -177,6 +178,31 @@ class Poller(Generic[M]):
                 self.last_error = str(exc)
                 continue
             self.count += 1
+
+    def close(self) -> None:
+        self._close()
+
+
+class RawPoller:
+    """Raw samples of a key expression read by their owner's own loop (no thread of its own):
+    :meth:`drain` takes every sample queued since the last drain, oldest first, as
+    ``(key, payload, rx_ns)``. On Zenoh ``rx_ns`` is the time of the drain (a sample waits in
+    the ring until then: one wake-up of the owner serves them all); on the in-memory bus it
+    is the delivery time. The ring keeps the newest ``capacity`` samples. :meth:`close`
+    withdraws the subscription; samples not yet drained then are lost (drain first).
+    Not thread-safe: one owner drains it."""
+
+    def __init__(
+        self,
+        drain: Callable[[int | None], list[tuple[str, bytes, int]]],
+        close: Callable[[], None],
+    ) -> None:
+        self._drain = drain
+        self._close = close
+
+    def drain(self, now_ns: int | None = None) -> list[tuple[str, bytes, int]]:
+        """Every sample received since the last drain, oldest first."""
+        return self._drain(now_ns)
 
     def close(self) -> None:
         self._close()
@@ -343,6 +369,34 @@ class ZenohBus:
 
         return Poller(cls, take, close)
 
+    def poll_raw(self, key: str, capacity: int = 65536) -> RawPoller:
+        ring: Any = self._zenoh.handlers.RingChannel(capacity)
+        sub = self._keep(self._session.declare_subscriber(key, ring))
+        try_recv = sub.handler.try_recv
+
+        def drain(now_ns: int | None) -> list[tuple[str, bytes, int]]:
+            rx = time.monotonic_ns() if now_ns is None else now_ns
+            out: list[tuple[str, bytes, int]] = []
+            append = out.append
+            while True:
+                try:
+                    sample = try_recv()
+                except Exception:
+                    return out  # closed: the subscription was undeclared
+                if sample is None:
+                    return out
+                append((str(sample.key_expr), sample.payload.to_bytes(), rx))
+
+        def close() -> None:
+            with self._lock:
+                if sub not in self._owned:
+                    return
+                self._owned.remove(sub)
+            with contextlib.suppress(Exception):
+                sub.undeclare()
+
+        return RawPoller(drain, close)
+
     def declare_alive(self, key: str) -> None:
         self._keep(self._session.liveliness().declare_token(key))
 
@@ -467,6 +521,18 @@ class InMemoryBus:
         ring: deque[bytes] = deque(maxlen=capacity)
         sub = self._add(key, lambda _k, p, _t: ring.append(p))
         return Poller(cls, lambda: ring.popleft() if ring else None, sub.close)
+
+    def poll_raw(self, key: str, capacity: int = 65536) -> RawPoller:
+        ring: deque[tuple[str, bytes, int]] = deque(maxlen=capacity)
+        sub = self._add(key, lambda k, p, t: ring.append((k, p, t)))
+
+        def drain(_now_ns: int | None) -> list[tuple[str, bytes, int]]:
+            out: list[tuple[str, bytes, int]] = []
+            while ring:
+                out.append(ring.popleft())
+            return out
+
+        return RawPoller(drain, sub.close)
 
     def declare_alive(self, key: str) -> None:
         self._tokens.append(key)

@@ -130,11 +130,14 @@ def test_one_recording_per_run(tmp_path: Path) -> None:
 
 
 def test_full_queue_drops_and_counts_without_blocking(tmp_path: Path) -> None:
-    rec = Recorder(InMemoryBus(), Keys("lab"), tmp_path, queue_size=10)
+    bus = InMemoryBus()
+    rec = Recorder(bus, Keys("lab"), tmp_path, queue_size=10)
+    rec.prepare()
     rec._active = True  # the writer thread is not started: nothing drains the queue
     t0 = time.perf_counter()
     for i in range(25):
-        rec._on_sample("hil/lab/x", b"%d" % i, i)
+        bus.deliver("hil/lab/x", b"%d" % i)
+    rec._pull()
     assert time.perf_counter() - t0 < 0.05
     assert rec.stats().dropped == 15 and rec.stats().queue_depth == 10
 
@@ -321,3 +324,48 @@ def test_a_recording_over_zenoh_misses_nothing_a_peer_publishes_in_answer(tmp_pa
     finally:
         peer.close()
         gw.close()
+
+
+def _mcap_bytes(fast: bool, chunk_size: int) -> bytes:
+    import io
+
+    from mcap.writer import CompressionType, Writer
+
+    from gateway.recorder import _FastMessages
+
+    out = io.BytesIO()
+    w = Writer(out, compression=CompressionType.ZSTD, chunk_size=chunk_size)
+    w.start(profile="", library="test")
+    fm = _FastMessages.of(w, chunk_size) if fast else None
+    assert (fm is not None) == fast
+    sid = w.register_schema("s", "jsonschema", b"{}")
+    channels = [w.register_channel("a", "json", sid)]
+
+    def add(ch: int, log: int, data: bytes, pub: int, seq: int) -> None:
+        if fm is not None:
+            fm.add(ch, log, data, pub, seq)
+        else:
+            w.add_message(ch, log, data, pub, sequence=seq)
+
+    for i in range(400):
+        if i == 150:  # a channel registered in the middle of a chunk
+            channels.append(w.register_channel("b", "application/octet-stream", 0))
+        log = 1_000_000 + i * 7 - (50 if i % 13 == 0 else 0)  # times not in order
+        add(channels[i % len(channels)], log, b'{"i":%d}' % i * (1 + i % 5), log - 3, i)
+        if i % 97 == 0:
+            w.flush()
+    w.finish()
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("chunk_size", [1 << 10, 4 << 20])
+def test_fast_message_path_writes_the_bytes_of_mcap_add_message(chunk_size: int) -> None:
+    fast = _mcap_bytes(True, chunk_size)
+    assert fast == _mcap_bytes(False, chunk_size)
+    import io
+
+    from mcap.reader import make_reader
+
+    reader = make_reader(io.BytesIO(fast))
+    msgs = list(reader.iter_messages())
+    assert len(msgs) == 400 and reader.get_summary().statistics.message_count == 400
