@@ -50,6 +50,7 @@ from scipy.linalg import lapack as _lapack
 from scipy.optimize import lsq_linear as _lsq_linear
 
 from controller.motion_limits import braking_speed_bound, step_window
+from controller.robot import fast_ik
 from controller.robot.model import RobotModel
 from controller.robot.opw import branch_of, opw_ik, unwrap_to_limits
 from controller.robot.se3 import inverse
@@ -87,6 +88,9 @@ class IkOptions:
     max_catch_up_rad: float = 0.5  # a goal further than this on an axis is a reconfiguration
     max_catch_up_m: float = 1.0  # same, for the track
     reseed: bool = True
+    # The solve of every cycle compiled (controller.robot.fast_ik: the same algorithm on
+    # the same chain, ~10x faster); False runs the Pinocchio reference, _solve.
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         problems = []
@@ -207,6 +211,7 @@ class RealTimeIk:
         if cfg.track is not None:
             winv[0] = 1.0 / self.options.track_weight
         self._winv = winv
+        self._chain = fast_ik.Chain(self._model, self._fid)
         self._bounds = [self._branch_bounds(k) for k in range(8)]
         self._a2a3 = cfg.a2a3_limits
         dt = self.options.dt_s
@@ -498,6 +503,20 @@ class RealTimeIk:
             q = qn
         return q, it, ep, er
 
+    def _solve_fast(
+        self, q: FloatArray, X: FloatArray, lo: FloatArray, hi: FloatArray, s_pref: float
+    ) -> tuple[FloatArray, int, float, float]:
+        """:meth:`_solve` compiled (:func:`controller.robot.fast_ik.solve`)."""
+        opts, ch = self.options, self._chain
+        out = np.empty(self._nq)
+        it, ep, er = fast_ik.solve(
+            q, X, lo, hi, s_pref, self._winv, self._arm0 == 1,
+            ch.placements, ch.axes, ch.prismatic, ch.frame,
+            opts.tol_position_m, opts.tol_rotation_rad, opts.max_iterations,
+            opts.sigma_threshold, opts.damping_max, opts.posture_gain, out,
+        )  # fmt: skip
+        return out, it, ep, er
+
     def _solve_boxed(
         self, q: FloatArray, target: pin.SE3, lo: FloatArray, hi: FloatArray, iterations: int = 4
     ) -> tuple[FloatArray, int, float, float]:
@@ -606,7 +625,6 @@ class RealTimeIk:
         X = np.asarray(X_RH, dtype=np.float64)
         if X.shape != (4, 4) or not math.isfinite(float(X.sum())):  # NaN/inf anywhere
             return state_hold(state), _unreachable(state, ("target pose is not finite",))
-        target = _se3(X)
         blo, bhi = self._bounds[state.branch]
         lo, hi = self._window(state, blo, bhi, dt)
         s_pref = self.preferred_track(X)
@@ -615,11 +633,15 @@ class RealTimeIk:
         if state.qdd is not None:
             pred += (0.5 * dt * dt) * state.qdd
         q0 = np.minimum(np.maximum(pred, lo), hi)
-        q, iters, ep, er = self._solve(q0, target, lo, hi, s_pref)
+        if opts.compiled:
+            q, iters, ep, er = self._solve_fast(q0, np.ascontiguousarray(X), lo, hi, s_pref)
+        else:
+            q, iters, ep, er = self._solve(q0, _se3(X), lo, hi, s_pref)
         # Iterate to the tight tolerance, accept (REACHABLE) within the acceptance one.
         tol_p, tol_r = opts.accept_position_m, opts.accept_rotation_rad
         converged = ep <= tol_p and er <= tol_r
-        if not converged and ep < _BOXED_BELOW and er < _BOXED_BELOW:
+        target = _se3(X) if not converged else None  # Pinocchio's, for the rare paths below
+        if target is not None and ep < _BOXED_BELOW and er < _BOXED_BELOW:
             # Within a hair of the target but held by the window: the greedy locks may
             # have picked the wrong coordinates. An exact box-constrained Gauss-Newton
             # settles it (rare; ~0.3 ms, so not tried when the target is plainly beyond).
@@ -631,7 +653,7 @@ class RealTimeIk:
         reseeded = False
         oracle: ReachCheck | None = None
         q_goal: FloatArray | None = None
-        if not converged:
+        if target is not None and not converged:
             track_now = float(q0[0]) if self._arm0 else None
             oracle = self.reach(X, branch=state.branch, reference=q0, track_m=track_now)
             if oracle.q is not None:
