@@ -83,6 +83,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--stale-ms", type=float, default=d.stale_after_s * 1e3)
     g.add_argument("--ramp-s", type=float, default=d.ramp_s)
     g.add_argument("--no-speed-ff", action="store_true", help="send no speed feed-forward")
+    g.add_argument(
+        "--stream-feedback-ms",
+        type=float,
+        default=d.stream_feedback_period_s * 1e3,
+        help="while streaming, one RobotFeedback per N ms at most (default %(default)s: "
+        "every other datagram; 0: every datagram, e.g. for a full-rate recording)",
+    )
     g.add_argument("--track-min-m", type=float, default=jl.track_min_m)
     g.add_argument("--track-max-m", type=float, default=jl.track_max_m)
     g.add_argument("--track-speed-mps", type=float, default=jl.track_speed_mps)
@@ -146,6 +153,7 @@ def config_from_args(args: argparse.Namespace) -> EgmDriverConfig:
         stale_after_s=args.stale_ms * 1e-3,
         ramp_s=args.ramp_s,
         speed_feedforward=not args.no_speed_ff,
+        stream_feedback_period_s=args.stream_feedback_ms * 1e-3,
         spin_s=args.spin_us * 1e-6,
         rt_priority=args.rt_priority,
         gc_freeze=not args.no_gc_freeze,

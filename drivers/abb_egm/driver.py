@@ -34,10 +34,13 @@ ones dropped and counted), so a slow consumer never delays a reply; or, with
 on the endpoint thread itself right after the reply has left, which saves the
 dispatcher's wake-up every cycle.
 
-Feedback rate: one per datagram while the driver streams, ramps or stops (the
-loop's phase lock, the head's attitude interpolation and the recording use every
-one). While it holds, at most one per ``hold_feedback_period_s`` (50 Hz), and at
-once whenever the phase, the hold reason, the session or a robot state changes.
+Feedback rate: while the driver streams, ramps or stops, at most one per
+``stream_feedback_period_s`` (8 ms: every other datagram at 250 Hz; the loop's
+phase lock averages the ages it reports, the head's attitude interpolates the
+joints between two feedbacks at their stamps, the recording takes them all; 0:
+every datagram's). While it holds, at most one per ``hold_feedback_period_s``
+(50 Hz). Either way at once whenever the phase, the hold reason, the session or
+a robot state changes.
 """
 
 from __future__ import annotations
@@ -112,6 +115,12 @@ class EgmDriverConfig:
     # any change of phase, hold reason, session or robot state; 0: one per datagram.
     # At 0.02 (50 Hz) it stays well inside the loop's 0.1 s staleness check before arming.
     hold_feedback_period_s: float = 0.02
+    # While it streams, ramps or stops, feedback at most this often (and at once on any such
+    # change); 0: one per datagram. 8 ms (125 Hz, every other datagram at 250 Hz) serves the
+    # loop (its phase lock averages 50 ages; its head attitude interpolates the joints between
+    # two feedbacks at their datagrams' arrival stamps) and the recorder; a recording that
+    # wants every datagram sets 0.
+    stream_feedback_period_s: float = 0.008
     rt_priority: int = 0  # SCHED_FIFO priority of the endpoint thread (0: normal); helpers below
     # Busy-wait this long either side of the next expected datagram (0: sleep in poll). Cuts
     # the thread's wake-up from the reply latency for up to 2 × spin_s of CPU per cycle.
@@ -137,6 +146,11 @@ class EgmDriverConfig:
         if not 0.0 <= self.hold_feedback_period_s <= 0.02:
             raise ConfigError(
                 f"hold_feedback_period_s {self.hold_feedback_period_s}: 0 .. 0.02 (50 Hz at least)"
+            )
+        if not 0.0 <= self.stream_feedback_period_s <= 0.01:
+            raise ConfigError(
+                f"stream_feedback_period_s {self.stream_feedback_period_s}: 0 .. 0.01 "
+                "(100 Hz at least)"
             )
 
     @property
@@ -241,6 +255,8 @@ class EgmDriver:
         self._hold_fb_ns = int(cfg.hold_feedback_period_s * 1e9)
         # Half a robot cycle early: the datagram nearest the period's end publishes.
         self._hold_fb_due_ns = max(0, self._hold_fb_ns - int(cfg.cycle_s * 0.5e9))
+        self._stream_fb_ns = int(cfg.stream_feedback_period_s * 1e9)
+        self._stream_fb_due_ns = max(0, self._stream_fb_ns - int(cfg.cycle_s * 0.5e9))
         self._last_fb_ns = -(2**62)
         self._fb_state: tuple[object, ...] = ()
         self.feedback_skipped = 0  # datagrams answered while holding without a feedback
@@ -661,8 +677,9 @@ class EgmDriver:
         return Setpoint((*t.p_RH_m, *t.q_RH, track), None, t.stamp_ns, rx_ns, t.seq, t.hold)
 
     def _feedback_due(self, dg: RobotDatagram, cmd: Command, rx_ns: int) -> bool:
-        """Every datagram's feedback while not holding; holding, one per period, and at once
-        on a change of what a consumer acts on (phase, hold reason, session, robot states)."""
+        """One feedback per period (holding: ``hold_feedback_period_s``; streaming, ramping or
+        stopping: ``stream_feedback_period_s``; 0: every datagram's), and at once on a change
+        of what a consumer acts on (phase, hold reason, session, robot states)."""
         state = (
             cmd.phase,
             cmd.reason,
@@ -672,10 +689,14 @@ class EgmDriver:
             dg.rapid,
             bool(dg.convergence_met),
         )
-        if cmd.phase is not Phase.HOLD or not self._hold_fb_ns or state != self._fb_state:
+        if state != self._fb_state:
             self._fb_state = state
             return True
-        return rx_ns - self._last_fb_ns >= self._hold_fb_due_ns
+        if cmd.phase is Phase.HOLD:
+            period, due = self._hold_fb_ns, self._hold_fb_due_ns
+        else:
+            period, due = self._stream_fb_ns, self._stream_fb_due_ns
+        return not period or rx_ns - self._last_fb_ns >= due
 
     def _target_age_us(self, cmd: Command, rx_ns: int) -> float:
         """How long the target this reply streams had been at the driver (0: none)."""

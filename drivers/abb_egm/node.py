@@ -5,8 +5,8 @@ Keys (``hilmsg.keys.Keys``, prefix ``hil/<cell>``):
 ================================  ===========  ====================================
 ``robot/joint_targets``           subscribed   :class:`~hilmsg.robot.RobotJointTarget`
 ``robot/pose_targets``            subscribed   :class:`~hilmsg.robot.RobotPoseTarget` (pose mode)
-``robot/feedback``                published    :class:`~hilmsg.robot.RobotFeedback`, every cycle
-                                               (50 Hz while holding, see ``driver.py``)
+``robot/feedback``                published    :class:`~hilmsg.robot.RobotFeedback`, 125 Hz
+                                               streaming, 50 Hz holding (``driver.py``)
 ``health/robot``                  published    :class:`~hilmsg.health.DeviceHealth`, 2 Hz
 ``alive/<process>``               liveliness   held while the node runs
 ================================  ===========  ====================================

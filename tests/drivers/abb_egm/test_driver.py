@@ -1,5 +1,6 @@
 """Driver configuration, lifecycle order and the optional busy-wait, over loopback."""
 
+import itertools
 import os
 import select
 
@@ -84,7 +85,7 @@ def _sent_after(r, n, timeout_s=5.0):
     wait_for(lambda: r.robot.status().sent >= start + n, timeout_s, f"{n} robot datagrams")
 
 
-def test_holding_feedback_comes_at_50_hz_and_every_cycle_once_streaming():
+def test_holding_feedback_comes_at_50_hz_and_every_other_cycle_once_streaming():
     with rig(driver_cfg=EgmDriverConfig(ramp_s=0.05)) as r:
         d = r.driver
         made, skipped = d._feedback_made, d.feedback_skipped
@@ -97,11 +98,37 @@ def test_holding_feedback_comes_at_50_hz_and_every_cycle_once_streaming():
         feeder = Feeder(d, sine_a1(0.05, 0.2)).start()
         try:
             r.wait_streaming()
-            skipped = d.feedback_skipped
-            _sent_after(r, 100)
-            assert d.feedback_skipped == skipped  # streaming: every datagram's feedback
+            made, skipped = d._feedback_made, d.feedback_skipped
+            _sent_after(r, 200)
+            n_made, n_skipped = d._feedback_made - made, d.feedback_skipped - skipped
+            # One an 8 ms period: about every other datagram (125 Hz), never fewer than 100 Hz.
+            assert 0.4 * (n_made + n_skipped) <= n_made <= 0.62 * (n_made + n_skipped)
+            stamps = [fb.stamp_ns for fb in r.feedback[-40:] if fb.streaming]
+            gaps = [b - a for a, b in itertools.pairwise(stamps)]
+            assert gaps and max(gaps) < 20_000_000  # a 4 ms robot on a loaded host
         finally:
             feeder.stop()
+
+
+def test_streaming_feedback_of_every_datagram_when_asked():
+    cfg = EgmDriverConfig(ramp_s=0.05, stream_feedback_period_s=0.0)
+    with rig(driver_cfg=cfg) as r:
+        d = r.driver
+        feeder = Feeder(d, sine_a1(0.05, 0.2)).start()
+        try:
+            r.wait_streaming()
+            skipped = d.feedback_skipped
+            _sent_after(r, 100)
+            assert d.feedback_skipped == skipped  # every datagram's feedback
+        finally:
+            feeder.stop()
+
+
+def test_feedback_periods_are_bounded():
+    with pytest.raises(ConfigError):
+        EgmDriverConfig(stream_feedback_period_s=0.011)
+    with pytest.raises(ConfigError):
+        EgmDriverConfig(stream_feedback_period_s=-0.001)
 
 
 def test_a_change_while_holding_is_in_the_next_feedback():
