@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -28,8 +29,8 @@ def _configs() -> list[RobotConfig]:
     base = RobotConfig.paper_cell()
     out = [base]
     for name in VARIANTS:
-        out.append(RobotConfig(**{**base.__dict__, "variant": VARIANTS[name]}))
-    out.append(RobotConfig(**{**base.__dict__, "track": None}))
+        out.append(dataclasses.replace(base, variant=VARIANTS[name]))
+    out.append(dataclasses.replace(base, track=None))
     return out
 
 
