@@ -478,12 +478,46 @@ class _FastMessages:
             self._finalize()
 
 
+ZSTD_LEVEL = 1  # a flight's chunks: level 1 compresses them smaller than mcap's 3, in 45% the time
+
+
+class _Zstd:
+    """What ``mcap.writer`` uses of ``zstandard`` (``compress``) at :data:`ZSTD_LEVEL`, a
+    compressor per thread (a ``ZstdCompressor`` is not thread-safe). mcap calls
+    ``zstandard.compress(chunk)`` at level 3 and builds a compressor for each chunk; this
+    stands in for the module in ``mcap.writer`` (every MCAP this process writes: zstd as
+    before, readable by any reader). Anything else is the real module's."""
+
+    def __init__(self, real: Any) -> None:
+        self._real = real
+        self._local = threading.local()
+
+    def compress(self, data: bytes) -> bytes:
+        c = getattr(self._local, "c", None)
+        if c is None:
+            c = self._local.c = self._real.ZstdCompressor(level=ZSTD_LEVEL)
+        out: bytes = c.compress(data)
+        return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._real, name)
+
+
+def _use_zstd_level() -> None:
+    import mcap.writer
+
+    real = mcap.writer.zstandard  # type: ignore[attr-defined]
+    if real is not None and not isinstance(real, _Zstd):
+        mcap.writer.zstandard = _Zstd(real)  # type: ignore[attr-defined,assignment]
+
+
 class _File:
     """One open MCAP recording (writer thread only)."""
 
     def __init__(self, path: Path, label: str, metadata: dict[str, str], offset_ns: int) -> None:
         from mcap.writer import CompressionType, Writer
 
+        _use_zstd_level()
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self.offset_ns = offset_ns

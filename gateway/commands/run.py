@@ -403,7 +403,9 @@ def fly(
                 armed_seen = True
             elif armed_seen:
                 break
-        time.sleep(0.1)
+        # A flight lasts seconds to minutes: its end is seen within a quarter second (each
+        # look builds the whole status: at 10 Hz the main thread's own CPU in flight).
+        stop.wait(0.25)
     st = service.status()
     ok = flight.touchdown is not None and st.phase != Phase.ABORT.name
     print(f"hilgw run: {'TOUCHDOWN' if ok else 'no touchdown'} (phase {st.phase})", flush=True)

@@ -369,3 +369,30 @@ def test_fast_message_path_writes_the_bytes_of_mcap_add_message(chunk_size: int)
     reader = make_reader(io.BytesIO(fast))
     msgs = list(reader.iter_messages())
     assert len(msgs) == 400 and reader.get_summary().statistics.message_count == 400
+
+
+def test_chunks_are_zstd_at_the_recorder_level(tmp_path: Path) -> None:
+    import mcap.writer
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from gateway.recorder import _Zstd
+
+    keys = Keys("lab")
+    bus = InMemoryBus()
+    rec = Recorder(bus, keys, tmp_path, flush_period_s=0.1)
+    run_dir = rec.start("z")
+    pub = bus.publisher(keys.loop_state, LoopState)
+    for i in range(300):
+        pub.put(loop_state(i, t=i * 0.004))
+    rec.close()
+    assert isinstance(mcap.writer.zstandard, _Zstd)  # type: ignore[attr-defined]
+    with open(run_dir / "recording.mcap", "rb") as f:
+        chunks = [
+            r
+            for r in StreamReader(f, skip_magic=False, emit_chunks=True).records
+            if isinstance(r, Chunk)
+        ]
+    assert chunks and {c.compression for c in chunks} == {"zstd"}
+    assert sum(len(c.data) for c in chunks) < sum(c.uncompressed_size for c in chunks) / 2
+    assert [m.data["seq"] for m in read_recording(run_dir / "recording.mcap")] == list(range(300))
