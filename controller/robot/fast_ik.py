@@ -13,7 +13,12 @@ kernel:
 * the error ``log6(X_cur⁻¹ · X_target)`` with Pinocchio's formulas (``log3``, and
   ``v = α·p − ½ ω×p + β (ω·p) ω`` with the same Taylor expansions near zero);
 * the 6 × 6 normal equations by Cholesky (``dposv``/``dpotrs``), the smallest
-  eigenvalue for the damping (``dsyev``), least squares when Cholesky fails.
+  eigenvalue for the damping (``dsyev``) by Jacobi rotations; where Cholesky fails
+  (the reference's least-squares fallback) it returns and the reference solves.
+
+Plain loops throughout, no BLAS or LAPACK calls: they would cost more in call overhead
+on 6 × 7 arrays than the arithmetic, and each binding adds seconds to the first
+compilation on a fresh clone.
 
 It agrees with the reference to rounding (the tests compare the two on random states
 and targets of every variant: the same iterations, q to 1e-9); ``IkOptions.compiled =
@@ -115,7 +120,10 @@ def fk_jacobian(
             R = Rn.copy()
         else:
             _rotation(axes[j], q[j], Rm)
-            R = Rn @ Rm
+            R = np.empty((3, 3))
+            for r in range(3):
+                for c in range(3):
+                    R[r, c] = Rn[r, 0] * Rm[0, c] + Rn[r, 1] * Rm[1, c] + Rn[r, 2] * Rm[2, c]
         p = pn.copy()
         Rj[j] = R
         pj[j] = p
@@ -222,6 +230,41 @@ def log6_between(M: FloatArray, T: FloatArray, out: FloatArray) -> None:
 
 
 @jit
+def _smallest_eigenvalue(A: FloatArray) -> float:
+    """The smallest eigenvalue of the symmetric ``A`` (cyclic Jacobi rotations, to
+    machine precision; ``dsyev``'s figure to rounding)."""
+    n = A.shape[0]
+    B = A.copy()
+    for _sweep in range(50):
+        off = 0.0
+        for i in range(n):
+            for j in range(i + 1, n):
+                off += B[i, j] * B[i, j]
+        if off == 0.0:
+            break
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                if B[i, j] == 0.0:
+                    continue
+                theta = (B[j, j] - B[i, i]) / (2.0 * B[i, j])
+                t = math.copysign(1.0, theta) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                sn = t * c
+                for k in range(n):  # B ← Jᵀ B J with the rotation in the (i, j) plane
+                    bki, bkj = B[k, i], B[k, j]
+                    B[k, i] = c * bki - sn * bkj
+                    B[k, j] = sn * bki + c * bkj
+                for k in range(n):
+                    bik, bjk = B[i, k], B[j, k]
+                    B[i, k] = c * bik - sn * bjk
+                    B[j, k] = sn * bik + c * bjk
+    m: float = B[0, 0]
+    for i in range(1, n):
+        m = min(m, B[i, i])
+    return m
+
+
+@jit
 def _cholesky(A: FloatArray, L: FloatArray) -> bool:
     """``A = L·Lᵀ`` (lower, in ``L``); False when ``A`` is not positive definite."""
     n = A.shape[0]
@@ -262,6 +305,15 @@ def _cho_solve(L: FloatArray, b: FloatArray) -> FloatArray:
 
 
 @jit
+def _jw_t_times(JW: FloatArray, x: FloatArray, out: FloatArray) -> None:
+    for i in range(JW.shape[1]):
+        acc = 0.0
+        for r in range(6):
+            acc += JW[r, i] * x[r]
+        out[i] = acc
+
+
+@jit
 def solve(
     q_in: FloatArray,
     T: FloatArray,
@@ -283,7 +335,9 @@ def solve(
     q_out: FloatArray,
 ) -> tuple[int, float, float]:
     """:meth:`RealTimeIk._solve`, compiled: writes q into ``q_out``; returns (iterations,
-    position error, rotation error)."""
+    position error, rotation error), or iterations -1 where the reference would have
+    fallen back to least squares (the normal matrix not positive definite): the caller
+    runs the reference then."""
     n = q_in.shape[0]
     q = q_in.copy()
     winv = winv0.copy()
@@ -293,6 +347,7 @@ def solve(
     A = np.empty((6, 6))
     L = np.empty((6, 6))
     err = np.empty(6)
+    dq = np.empty(n)
     lam2 = 1e-12
     ep = er = last_total = math.inf
     newly_locked = released = False
@@ -322,39 +377,43 @@ def solve(
         last_total = total
         newly_locked = False
         if have_factor:
-            x1 = _cho_solve(L, err)
-            dq = JW.T @ x1
+            x = _cho_solve(L, err)  # a chord step: the previous Jacobian and factor
+            _jw_t_times(JW, x, dq)
         else:
             for i in range(n):
-                JW[:, i] = J[:, i] * winv[i]
-            A[:, :] = JW @ J.T
+                for r in range(6):
+                    JW[r, i] = J[r, i] * winv[i]
+            for r in range(6):
+                for c in range(r, 6):
+                    acc = 0.0
+                    for i in range(n):
+                        acc += JW[r, i] * J[c, i]
+                    A[r, c] = acc
+            for r in range(6):  # symmetric by construction (W diagonal)
+                for c in range(r):
+                    A[r, c] = A[c, r]
             if it == 0:
-                smin2 = np.linalg.eigvalsh(A)[0]
+                smin2 = _smallest_eigenvalue(A)
                 eps2 = sigma_threshold * sigma_threshold
                 lam2 = 1e-12
                 if smin2 < eps2:
                     lam2 += damping_max * damping_max * (1.0 - max(smin2, 0.0) / eps2)
             for i in range(6):
                 A[i, i] += lam2
-            ok = _cholesky(A, L)
+            if not _cholesky(A, L):
+                return -1, ep, er  # not positive definite (NaN): the reference decides
             if track and it == 0 and posture_gain > 0.0 and winv[0] > 0.0:
                 z0 = min(
                     max(posture_gain * (s_pref - q[0]), 0.5 * (lo[0] - q[0])),
                     0.5 * (hi[0] - q[0]),
                 )
-                rhs = J[:, 0] * z0
-                if ok:
-                    xa = _cho_solve(L, err)
-                    xb = _cho_solve(L, rhs)
-                else:
-                    xa = np.linalg.lstsq(A, err)[0]  # type: ignore[assignment]
-                    xb = np.linalg.lstsq(A, rhs)[0]
-                dq = JW.T @ (xa - xb)
+                xa = _cho_solve(L, err)
+                xb = _cho_solve(L, J[:, 0] * z0)
+                _jw_t_times(JW, xa - xb, dq)
                 dq[0] += z0
             else:
-                x = _cho_solve(L, err) if ok else np.linalg.lstsq(A, err)[0]
-                dq = JW.T @ x
-            have_factor = ok
+                _jw_t_times(JW, _cho_solve(L, err), dq)
+            have_factor = True
         any_out = False
         for i in range(n):
             v = q[i] + dq[i]

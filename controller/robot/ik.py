@@ -515,6 +515,8 @@ class RealTimeIk:
             opts.tol_position_m, opts.tol_rotation_rad, opts.max_iterations,
             opts.sigma_threshold, opts.damping_max, opts.posture_gain, out,
         )  # fmt: skip
+        if it < 0:  # the reference's least-squares fallback
+            return self._solve(q, _se3(X), lo, hi, s_pref)
         return out, it, ep, er
 
     def _solve_boxed(

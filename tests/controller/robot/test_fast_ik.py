@@ -103,3 +103,35 @@ def test_whole_steps_agree_with_the_reference(cfg: RobotConfig) -> None:
         n += 1
     assert n >= 300
     assert same_iters >= 0.98 * n  # a tolerance test on the rounding's edge may differ
+
+
+def test_smallest_eigenvalue_is_lapack_s_near_and_far_from_singular() -> None:
+    rng = np.random.default_rng(2)
+    for k in range(300):
+        J = rng.normal(size=(6, 7))
+        if k % 3 == 0:
+            J[5] = J[4] * (1.0 + 1e-9 * rng.normal())  # nearly rank-deficient
+        A = (J * rng.uniform(0.2, 1.0, 7)) @ J.T
+        ref = float(np.linalg.eigvalsh(A)[0])
+        got = fast_ik._smallest_eigenvalue(A)
+        assert abs(got - ref) <= 1e-12 * max(1.0, float(np.abs(A).max())), (k, got, ref)
+
+
+def test_a_normal_matrix_that_is_not_positive_definite_goes_to_the_reference() -> None:
+    cfg = RobotConfig.paper_cell()
+    model = build_model(cfg)
+    ik = RealTimeIk(model, IkOptions())
+    ch, o = ik._chain, ik.options
+    lo, hi = ik._bounds[0]
+    q = (lo + hi) / 2
+    X = model.fk_head(q)
+    X[0, 3] += 1e-3
+    out = np.empty(model.nq)
+    args = (lo, hi, float(q[0]), ik._winv, True, ch.placements, ch.axes, ch.prismatic, ch.frame,
+            o.tol_position_m, o.tol_rotation_rad, o.max_iterations, o.sigma_threshold,
+            o.damping_max, o.posture_gain, out)  # fmt: skip
+    bad = q.copy()
+    bad[3] = math.nan  # a NaN Jacobian: Cholesky fails
+    assert fast_ik.solve(bad, X, *args)[0] == -1
+    it, ep, _er = fast_ik.solve(q, X, *args)
+    assert it >= 1 and ep <= o.tol_position_m
