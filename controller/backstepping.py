@@ -1,4 +1,4 @@
-"""The corrected backstepping law (paper §4, ``specs/control.md`` §2), pure and on floats.
+"""The corrected backstepping law (paper §4, ``docs/control.md``), pure and on floats.
 
 For each pair (position-like x, rate-like ẋ) with reference x_d::
 
@@ -24,8 +24,8 @@ clamped and frozen while saturated; the tilt limit (the horizontal thrust
 direction is scaled, not clipped per axis, so the direction is kept); thrust
 and torque saturation; rotor-speed saturation in the mixer.
 
-The paper's printed law has slips (``specs/control.md`` §2). :class:`PaperSlip`
-re-injects each one, so tests prove that the correction matters.
+The paper's printed law has slips (``docs/control.md``, "The paper's slips and what each
+does"). :class:`PaperSlip` re-injects each one, so tests prove that the correction matters.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ class AxisGains:
 class ControllerParams:
     """Gains and limits of the backstepping controller.
 
-    Gains from ``specs/control.md`` §2 (seen to work with the paper's
+    Gains from ``docs/control.md`` ("The backstepping law, corrected"; seen to work with the paper's
     parameters): roll/pitch (8, 8), yaw (3, 3), z (2, 2), x/y (1, 1.5); the
     inner loop is ≥ 3–5× faster than the outer one.
     """

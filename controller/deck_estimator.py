@@ -1,7 +1,7 @@
 """Deck estimator: relative position by constant-velocity filters, harmonic banks for the rest.
 
 Every channel is a small linear Kalman filter of the same shape, written by
-hand on preallocated arrays (``specs/control.md`` §4: a scalar 2-state update
+hand on preallocated arrays (``docs/control.md``, "Sensors and estimation": a scalar 2-state update
 costs well under a microsecond compiled; a general library costs 20×)::
 
     state  [m, ṁ, x1, y1, …, xK, yK]

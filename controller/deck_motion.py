@@ -5,7 +5,7 @@ A sea state is turned into sums of sinusoids for heave, roll and pitch
 with the deck's mean position and drift velocity. Everything is a pure
 function of the parameters and a seed, so a scenario is reproducible.
 
-Spectra (``specs/kinematics.md``, deck motion):
+Spectra (``docs/kinematics.md``, "Deck motion"):
 
 * JONSWAP as in DNV-RP-C205 §3.5.5: ``S(ω) = A_γ·S_PM(ω)·γ^exp(−(ω−ωp)²/(2σ²ωp²))``
   with ``S_PM(ω) = 5/16·Hs²·ωp⁴·ω⁻⁵·exp(−5/4·(ωp/ω)⁴)``, ``A_γ = 1 − 0.287·ln γ``,

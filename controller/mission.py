@@ -1,7 +1,7 @@
 """The approach procedure (paper §2) as an explicit state machine, and the guidance it drives.
 
 Phases (``hilmsg.mission.Phase``) and their transitions, each logged with
-its reason (``specs/control.md`` §3; anchors: PX4 precision landing and
+its reason (``docs/control.md``, "Mission phases"; anchors: PX4 precision landing and
 ArduPilot AC_PrecLand)::
 
     IDLE ──start──► SEARCH ──marker acquired──► TRACK ──aligned, dwell──► OBSERVE

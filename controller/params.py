@@ -3,10 +3,10 @@
 Every value carries its unit and source. Where the paper is silent (motor
 electrical constants, rotor speed limit, aerodynamic coefficients) the value is
 an engineering assumption stated as such, chosen to be consistent with the
-paper's figures (hover speed, 20–60 ms motor response per ``specs/control.md``).
+paper's figures (hover speed, 20–60 ms motor response per ``docs/control.md``, "Vehicle model").
 
 Rotor layout in the body frame B (FLU: x forward, y left, z up), consistent with
-the paper's mixer (§3.2) and the attitude equations of ``specs/control.md`` §1,
+the paper's mixer (§3.2) and the attitude equations of ``docs/control.md`` ("The design model"),
 where a positive pitch torque U3 raises θ and tilts the thrust toward +x::
 
         R4 (+bb, +cc)      R3 (+bb, -cc)        front (+x)
@@ -44,7 +44,7 @@ class MotorParams:
     The paper gives the structure, not the constants. These are assumptions
     for a ~36 kg multirotor on a 12S (48 V) pack: with J = Ir = 0.007 kg·m² the
     propeller drag alone gives a ~0.9 s time constant at hover; kt·ke/R gives
-    the realistic ~40 ms open-loop response (specs/control.md §1).
+    the realistic ~40 ms open-loop response (docs/control.md, "The design model", Motor).
     """
 
     kt_nm_per_a: float = 0.0915  # torque constant = back-EMF constant ke (SI), assumption
@@ -170,7 +170,7 @@ class VehicleParams:
     def max_thrust_n(self) -> float:
         return 4.0 * self.cf_n_per_rad2 * self.rotor_speed_max_rad_s**2
 
-    # Coefficients of the attitude equations, specs/control.md §1.
+    # Coefficients of the attitude equations, docs/control.md ("The design model").
     @property
     def a1(self) -> float:
         return (self.iyy_kgm2 - self.izz_kgm2) / self.ixx_kgm2

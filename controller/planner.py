@@ -3,7 +3,7 @@
 A 23 m step fed straight to the controller saturates everything; a quintic
 (minimum-jerk when both ends are at rest) with matched position, velocity and
 acceleration at both ends is the reference the paper's run needs
-(``specs/control.md`` §2).
+(``docs/control.md``, "The backstepping law, corrected" and "Reference planning").
 
 Two ways to chase a moving target:
 

@@ -7,7 +7,7 @@ own generator. Values are SI in the project's frames (W: z up; B: FLU), and
 the simulation wraps them into the ``hilmsg.sensors`` messages the flight
 computer consumes, exactly as the MAVLink driver does on the real path.
 
-Characteristics (``specs/control.md`` §4, the same defaults as the
+Characteristics (``docs/control.md``, "Sensors and estimation"; the same defaults as the
 emulated flight controller in ``sim_backends/flight_controller``):
 
 ========  =====================================================================

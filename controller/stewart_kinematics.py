@@ -22,7 +22,7 @@ three pairs centred at 60°, 180°, 300° about z_D, ``±half_angle_platform``;
 leg ``2k`` joins base joint at ``120k° + α_b`` to platform joint at
 ``120k° + 60° − α_p``, leg ``2k+1`` joins ``120k° + 120° − α_b`` to
 ``120k° + 60° + α_p``. For the example lab geometry this reproduces the
-single-DOF ranges of ``../shared/specs/kinematics.md`` (surge ±0.57 m, sway
+single-DOF ranges of ``docs/kinematics.md`` (section 4: surge ±0.57 m, sway
 ±0.55 m, heave +0.32/−0.34 m, roll/pitch ±25–26°, yaw ±44°, tilt ~10° at
 ±0.2 m heave); see ``tests/controller/test_stewart_kinematics.py``.
 
@@ -240,7 +240,7 @@ class StewartGeometry:
 
     @classmethod
     def example_lab(cls) -> StewartGeometry:
-        """The example lab hexapod of ``../shared/specs/kinematics.md``.
+        """The example lab hexapod of ``docs/kinematics.md`` (section 4).
 
         Base radius 1.0 m, platform radius 0.75 m, joint pair half-angles
         10° (base) / 12° (platform), legs 1.2–1.8 m, neutral height 1.37 m

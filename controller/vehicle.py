@@ -1,4 +1,4 @@
-"""The full nonlinear vehicle model (paper §3, ``specs/control.md`` §1) and its RK4 step.
+"""The full nonlinear vehicle model (paper §3, ``docs/control.md``) and its RK4 step.
 
 State ``x`` (float64 array of 16; indices in :class:`Idx`)::
 
@@ -9,7 +9,7 @@ State ``x`` (float64 array of 16; indices in :class:`Idx`)::
     12..15 Ω1..Ω4    rotor speeds (rad/s)
 
 Dynamics (rigid body, paper §3.2, body-rate form; reduces to the attitude
-equations of ``specs/control.md`` §1 near hover)::
+equations of ``docs/control.md``, "The design model", near hover)::
 
     ṗ = v
     v̇ = R_WB·(0, 0, U1)/m + R_WB·F_aero/m − g·e_z
@@ -345,7 +345,7 @@ def body_rates(phi: float, theta: float, dphi: float, dtheta: float, dpsi: float
 def design_model_derivative(
     p: VehicleParams, x: tuple[float, ...], u: Vec4, omega_r: float
 ) -> tuple[float, ...]:
-    """The control-design model of ``specs/control.md`` §1 (Euler-rate form, no aero).
+    """The control-design model of ``docs/control.md`` (Euler-rate form, no aero).
 
     ``x`` = (φ, φ̇, θ, θ̇, ψ, ψ̇, z, ż, x, ẋ, y, ẏ), the paper's x1..x12; ``u`` = U1..U4.
     The backstepping law cancels exactly this model, so along it the Lyapunov

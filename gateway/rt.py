@@ -1,7 +1,7 @@
 """A fixed-rate cycle in Python: absolute deadlines, sleep then spin, missed slots counted.
 
-Facts behind the design (``specs/runtime.md``): sleeping to the deadline
-alone is 165 µs late at the median and 0.6 ms at p99 on this kind of VM;
+Facts behind the design (``docs/runtime.md``, "A fixed-rate loop in Python"): sleeping to
+the deadline alone is 165 µs late at the median and 0.6 ms at p99 on this kind of VM;
 sleeping to ``deadline − spin`` then spinning gives ~0.2 µs median lateness;
 ``gc.freeze()`` + ``gc.disable()`` keeps collections out of the cycle; never
 spin a whole period under SCHED_FIFO (real-time throttling stalls ~50 ms/s).

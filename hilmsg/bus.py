@@ -1,6 +1,6 @@
 """The message bus: Zenoh with this project's safe defaults, and an in-memory twin for tests.
 
-Zenoh defaults are wrong for a lab cell (``specs/runtime.md``): a fresh
+Zenoh defaults are wrong for a lab cell (``docs/runtime.md``, "Zenoh"): a fresh
 ``zenoh.Config()`` listens on every interface and scouts by multicast. Every
 session opened here is built by :func:`zenoh_config`, which always sets the mode,
 the listen and connect endpoints (loopback unless configured otherwise) and

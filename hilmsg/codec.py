@@ -31,7 +31,7 @@ in a single ``struct.pack`` call. The interpreting ``_Layout.encode`` /
 name and version also travel in the Zenoh encoding (``schema`` below), so a
 subscriber can refuse a mismatch before decoding. Why not protobuf or JSON: a
 fixed ``struct`` encodes in ~0.5 µs and decodes in ~0.3 µs against protobuf's
-~1.4/1.1 µs and JSON's ~3.9/2.8 µs (``specs/runtime.md``; ``hilgw bench bus``).
+~1.4/1.1 µs and JSON's ~3.9/2.8 µs (``docs/runtime.md``; ``hilgw bench bus``).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Mission phases (paper §2, specs/control.md §3) and the events that change them."""
+"""Mission phases (paper §2, docs/control.md "Mission phases") and the events that change them."""
 
 from dataclasses import dataclass
 from enum import IntEnum

@@ -1,6 +1,6 @@
 """Standard Denavit–Hartenberg forward kinematics of the IRB 7600: a cross-check only.
 
-Parameters from ``../shared/specs/kinematics.md``: ``d = [c1, 0, 0, c3, 0, c4]``,
+Parameters from ``docs/kinematics.md`` (section 2): ``d = [c1, 0, 0, c3, 0, c4]``,
 ``a = [a1, c2, −a2, 0, 0, 0]``, ``α = [−90, 0, −90, 90, −90, 0]°``, θ offset
 ``[0, −90, 0, 0, 0, 180]°``, with ``T_i = Rz(θ_i)·Tz(d_i)·Tx(a_i)·Rx(α_i)``.
 

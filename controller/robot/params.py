@@ -1,6 +1,6 @@
 """Parameter sets of the ABB IRB 7600 variants, the linear track and the cell mounting.
 
-Sources (see ``../shared/specs/kinematics.md``): ABB product data for the
+Sources (see ``docs/kinematics.md``, section 2): ABB product data for the
 IRB 7600 as reproduced in ros-industrial ``abb_irb7600_support``, the
 RobotComponents presets and the ARTE toolbox. Every variant shares one
 ortho-parallel (OPW) geometry; only the forearm length ``c3`` changes.

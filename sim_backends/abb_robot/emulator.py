@@ -12,7 +12,7 @@ EGM session, over a real socket:
 * reports motor, RAPID and MCI states; ends the motion on convergence after
   CondTime; raises event 41822 ("No data from the UdpUc device") after
   CommTimeout without sensor data; restarts seqno per session;
-* injects every fault class of ``specs/egm.md`` (:mod:`.faults`).
+* injects every fault class an EGM sensor must survive (listed in :mod:`.faults`).
 
 Nothing here depends on the project's driver: any sensor-side client that
 follows ABB's protocol (abb-robot-client's ``EGM`` class, abb_libegm) works.

@@ -1,4 +1,4 @@
-"""Fault injection of the emulated robot controller: every fault class of ``specs/egm.md``.
+"""Fault injection of the emulated robot controller: every fault class an EGM sensor must survive.
 
 A :class:`FaultConfig` is immutable; :meth:`EmulatedRobot.set_faults` swaps it
 atomically at run time. Probabilities are per robot datagram (or per cycle
@@ -6,7 +6,7 @@ for the extra datagrams: garbage, foreign). The random stream is seeded, so a
 run is repeatable up to the OS's timing.
 
 ========================  ============================================================
-fault class (egm.md)      how
+fault class               how
 ========================  ============================================================
 loss, bursts of loss      ``loss``; ``burst_prob`` × ``burst_len``; ``sensor_loss``
 duplicates                ``duplicate``

@@ -1,6 +1,7 @@
 """EGM's robot-side motion law, pure (no clock, no I/O): the emulated controller's cycle.
 
-Per axis and cycle ``T`` (``specs/egm.md``)::
+Per axis and cycle ``T`` (ABB's EGM motion law; its parameters and their defaults are in
+``docs/egm/README.md``, sections 2 and 3)::
 
     k      = PosCorrGain × position gain                      (1/s)
     v_cmd  = ramp(t) · (k · (ref − q) + v_ref)                 ramp: 0 → 1 over the ramp-in time

@@ -6,7 +6,7 @@ its own sample times, drawing noise from its own seeded ``random.Random``
 noise). Values are SI, in the gateway's frames; the emulator converts them to
 MAVLink at its edge with :mod:`drivers.mavlink.codec`.
 
-Characteristics follow ``specs/control.md`` §4 (IMU 200–1000 Hz; GPS 1–10 Hz,
+Characteristics follow ``docs/control.md``, "Sensors and estimation" (IMU 200–1000 Hz; GPS 1–10 Hz,
 σ 1–3 m horizontal; baro 25–50 Hz, σ 0.1–0.5 m, biased; camera noise ∝ range²,
 30–100 ms latency) and, for the IMU densities, the datasheets of common
 flight-controller IMUs (Bosch BMI088: accel ≈ 160–190 µg/√Hz, gyro ≈ 0.014 °/s/√Hz;

@@ -132,8 +132,8 @@ class StraightDescent:
 class DeckMotion:
     """Ship-like deck motion: heave, roll and pitch sinusoids plus a constant drift.
 
-    Amplitudes in m and rad, periods in s (``specs/control.md`` §5 gives the
-    scenario's; these defaults are a moderate sea state scaled to a lab platform).
+    Amplitudes in m and rad, periods in s (``docs/kinematics.md``, "Deck motion", gives the
+    sea states; these defaults are a moderate sea state scaled to a lab platform).
     """
 
     p0_m: Vec3 = (0.0, 0.0, 0.5)

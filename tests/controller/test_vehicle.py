@@ -25,7 +25,8 @@ MODEL = VehicleModel.from_params(PAPER_VEHICLE)
 
 
 def test_paper_hover_speed_is_one_rotors_speed_not_the_residual():
-    # specs/control.md §1: sqrt(m g / 4 cf) ≈ 340.8 rad/s; the paper's 341.5 is this, not Ωr.
+    # docs/control.md (design model): sqrt(m g / 4 cf) ≈ 340.8 rad/s; the paper's 341.5 is this,
+    # not Ωr.
     assert PAPER_VEHICLE.hover_rotor_speed_rad_s == pytest.approx(340.78, abs=0.01)
     x = MODEL.hover_state()
     assert gyro_residual(tuple(x[12:16])) == pytest.approx(0.0, abs=1e-9)
