@@ -21,6 +21,9 @@ Figures (all on CLOCK_MONOTONIC, one host):
   at the driver's ``sendto``.
 * ``raw_udp_latency_us``: the same loopback path with bare sockets (no codec,
   no driver), measured in the same run: the ratio is the stack's share.
+* ``process_cpu_cores``: this process's CPU time over the measured window per
+  second (the driver's threads and the stand-in loop; the emulator's too with
+  ``--inprocess``).
 * ``limit_violations``: samples beyond stroke, speed or acceleration, counted
   by the independent audit at the driver (before sending) and at the emulator
   (on receipt), summed; ``refused_targets`` the hostile targets refused.
@@ -340,8 +343,10 @@ def _run(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         t_begin = time.monotonic_ns()
         hostile_after[0] = t_begin + 0.8 * args.duration * 1e9
         echo_before = len(driver.stats().echo_latency_us)
+        cpu_begin = time.process_time_ns()
         time.sleep(args.duration)
         t_end = time.monotonic_ns()
+        cpu_ns = time.process_time_ns() - cpu_begin
     finally:
         stop.set()
         loop.join(timeout=2.0)
@@ -384,6 +389,9 @@ def _run(args: argparse.Namespace, rate: float) -> dict[str, Any]:
     out["stream_to_raw_udp_median_ratio"] = (
         round(med_stream / med_raw, 3) if med_raw and med_raw > 0 else float("nan")
     )
+    # This process's CPU over the measured window: the driver and the stand-in loop (with
+    # the emulator in its own process, the driver's share; with --inprocess, the emulator's too).
+    out["process_cpu_cores"] = round(cpu_ns / (t_end - t_begin), 4)
     out["limit_violations"] = int(stats.audit_violations) + int(result.get("limit_violations", 0))
     out["refused_targets"] = stats.refused_targets
     out["skipped_slots"] = stats.skipped_slots

@@ -85,7 +85,7 @@ from drivers.stewart.safety import (
     as_joints6,
 )
 from drivers.stewart.transport import Address, Transport, UdpTransport
-from hilmsg.bus import Bus, Publisher
+from hilmsg.bus import Bus, Poller, Publisher
 from hilmsg.command import CommandKind, MissionCommand
 from hilmsg.errors import ConfigError, DecodeError
 from hilmsg.frames import Joints6
@@ -236,8 +236,8 @@ class StewartDriverCore:
         # loop sends, until a RESET. Set by the bus thread, read by the stream thread.
         self.abort_reason = ""
         # Inputs
-        # (target, arrival, verdict, the target before it): replaced whole, never mutated,
-        # so the bus thread that checks targets and the stream thread need no lock.
+        # (target, arrival, verdict, the target before it): replaced whole, never mutated
+        # (the stream thread checks each target as it takes it from the bus, before its cycle).
         self._target: _TargetEntry | None = None
         self._fb: FeedbackFrame | None = None
         self._fb_rx_ns = 0
@@ -291,7 +291,7 @@ class StewartDriverCore:
     def on_target(self, msg: StewartLegTarget, rx_ns: int) -> TargetVerdict:
         """A new loop target (arrival time on this host's clock), checked once, on arrival.
 
-        Called from one thread only (the bus's); the stream thread reads the result.
+        Called from one thread only (the stream thread's, before its cycle).
         """
         prev = self._target
         if prev is not None and msg.seq == prev[0].seq and msg.stamp_ns == prev[0].stamp_ns:
@@ -760,6 +760,7 @@ class StewartDriver:
         self.core: StewartDriverCore | None = None
         self._pub_fb: Publisher[StewartFeedback] | None = None
         self._pub_health: Publisher[DeviceHealth] | None = None
+        self._targets: Poller[StewartLegTarget] | None = None
         self.error: BaseException | None = None
         self.realtime_note = ""
 
@@ -788,10 +789,10 @@ class StewartDriver:
         k = self.keys
         core = self.core
 
-        def on_target(msg: StewartLegTarget, rx_ns: int) -> None:
-            core.on_target(msg, rx_ns)  # checked here, on the bus's thread, once
-
-        self.bus.subscribe(k.stewart_leg_targets, StewartLegTarget, on_target)
+        # The loop's targets wait in a ring that the stream thread drains at each deadline,
+        # just before the cycle that uses them (Bus.poller): no thread of this process wakes
+        # for each target (a drain thread did, 250 times a second, for the interpreter lock).
+        self._targets = self.bus.poller(k.stewart_leg_targets, StewartLegTarget, 64)
 
         def on_command(msg: MissionCommand, _rx_ns: int) -> None:
             # The abort path that does not depend on the loop: park until a RESET.
@@ -841,6 +842,9 @@ class StewartDriver:
 
     def close(self) -> None:
         self.deactivate()
+        if self._targets is not None:
+            with contextlib.suppress(Exception):
+                self._targets.close()
         if self._transport is not None:
             with contextlib.suppress(Exception):
                 self._transport.close()
@@ -905,8 +909,17 @@ class StewartDriver:
         spin = round(self.config.spin_us * 1e3)
         health_period = round(1e9 / self.config.health_rate_hz)
         fd = tr.fileno()
+        # Whether a datagram is queued, asked of a poll object registered once: no recvfrom
+        # that fails with EAGAIN (an OSError built and caught) after each drain.
+        queued = select.poll()
+        queued.register(fd, select.POLLIN)
+        targets = self._targets
+        assert targets is not None
         deadline = clock() + period
         next_health = clock()
+        # Targets queued before this run: no lower bound on their arrival but their own
+        # stamp; older than the timeout unless the stamp shows them newer (see _take_targets).
+        last_take = clock() - round((self.config.target_timeout_s + self.config.period_s) * 1e9)
         shutdown_started: int | None = None
         final_holds = 0
         while not self._stop.is_set():
@@ -917,13 +930,15 @@ class StewartDriver:
                     break
                 readable, _, _ = select.select([fd], [], [], remaining * 1e-9)
                 if readable:
-                    self._drain(core, tr, pub_fb)
+                    self._drain(core, tr, pub_fb, queued)
             while clock() < deadline:
                 pass
-            self._drain(core, tr, pub_fb)
+            self._drain(core, tr, pub_fb, queued)
             now = clock()
             with self._lock:
+                _take_targets(core, targets, last_take, now)
                 data = core.cycle(now)
+            last_take = now
             tr.send(data)
             with self._lock:
                 core.mark_sent(clock())
@@ -950,9 +965,13 @@ class StewartDriver:
                 deadline += missed * period
 
     def _drain(
-        self, core: StewartDriverCore, tr: Transport, pub: Publisher[StewartFeedback]
+        self,
+        core: StewartDriverCore,
+        tr: Transport,
+        pub: Publisher[StewartFeedback],
+        queued: select.poll,
     ) -> None:
-        while True:
+        while queued.poll(0):  # readable (or an error to clear: receive() consumes it)
             got = tr.receive()
             if got is None:
                 return
@@ -961,3 +980,17 @@ class StewartDriver:
             if msg is not None:
                 with contextlib.suppress(Exception):
                     pub.put(msg)
+
+
+def _take_targets(
+    core: StewartDriverCore, targets: Poller[StewartLegTarget], since_ns: int, now_ns: int
+) -> None:
+    """Check every target queued since the last take (``since_ns``), oldest first.
+
+    A target arrived between the last take and now; its arrival is taken as its own stamp
+    (the loop's clock, the same monotonic clock on one host) kept within that window: on
+    one host within a transit time of the real arrival, and with a loop on another clock
+    never outside the window (so never older, nor newer, than one stream period off).
+    """
+    for msg, _rx in targets.drain(now_ns):
+        core.on_target(msg, min(max(msg.stamp_ns, since_ns), now_ns))

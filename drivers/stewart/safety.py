@@ -61,7 +61,13 @@ def default_park_lengths(geom: StewartGeometry) -> Joints6:
 
 
 def as_joints6(values: object) -> Joints6:
-    a = [float(x) for x in np.asarray(values, dtype=np.float64).reshape(6)]
+    """Six Python floats from six numbers (a sequence or an array); ValueError otherwise."""
+    if type(values) is np.ndarray and values.shape == (6,) and values.dtype == np.float64:
+        a = values.tolist()  # the same doubles, without a numpy call per element
+    elif type(values) in (tuple, list) and len(values) == 6:  # type: ignore[arg-type]
+        a = [float(x) for x in values]  # type: ignore[attr-defined]
+    else:
+        a = [float(x) for x in np.asarray(values, dtype=np.float64).reshape(6)]
     return (a[0], a[1], a[2], a[3], a[4], a[5])
 
 
@@ -286,7 +292,7 @@ class LegStream:
 
     @property
     def at_rest(self) -> bool:
-        return bool(np.all(self._v == 0.0))
+        return not any(self._v.tolist())  # every speed exactly 0.0 (NaN counts as moving)
 
     def seed(self, lengths_m: Joints6) -> None:
         """Start from rest at ``lengths_m`` (the measured lengths)."""
@@ -307,7 +313,8 @@ class LegStream:
         dt = self.dt_s
         ref = np.array(ref_m, dtype=np.float64)
         vref = np.array(ref_speed_mps, dtype=np.float64)
-        if not (np.all(np.isfinite(ref)) and np.all(np.isfinite(vref))):
+        isfinite = math.isfinite
+        if not all(map(isfinite, ref.tolist())) or not all(map(isfinite, vref.tolist())):
             raise ValueError("LegStream.step: reference must be finite (checked targets only)")
         if ramp or self.mode in (StreamMode.REST, StreamMode.STOP):
             self.mode = StreamMode.RAMP
@@ -339,7 +346,8 @@ class LegStream:
     def _after_step(self, ramp: bool, err: float, a_rel: float, clamped: bool) -> StreamSample:
         p = self.params
         if self.mode == StreamMode.RAMP:
-            if not ramp and err <= p.capture_m and np.all(np.abs(self._w) <= a_rel * self.dt_s):
+            limit = a_rel * self.dt_s
+            if not ramp and err <= p.capture_m and all(abs(w) <= limit for w in self._w.tolist()):
                 self.mode = StreamMode.TRACK
         elif err > p.release_m:
             self.mode = StreamMode.RAMP

@@ -283,3 +283,62 @@ def test_abort_and_reset_on_the_bus_reach_the_driver_without_the_loop():
         assert driver.core.abort_reason == ""
     finally:
         driver.close()
+
+
+def test_targets_are_taken_by_the_stream_thread_with_their_arrival_bounded_by_the_window():
+    """No bus thread checks targets: they wait in the driver's poller until the stream thread
+    takes them before its cycle; each arrival is the target's stamp kept within (last take,
+    now], and a target queued before activation counts as old unless its stamp says not."""
+    from drivers.stewart.driver import _take_targets
+
+    bus = InMemoryBus()
+    driver = StewartDriver(DriverConfig(controller=("127.0.0.1", 9), cell="test"), bus)
+    driver.configure()
+    try:
+        core, poll = driver.core, driver._targets
+        assert core is not None and poll is not None
+        pub = bus.publisher(KEYS.stewart_leg_targets, StewartLegTarget)
+        lengths, speeds = (BASE,) * 6, (0.0,) * 6
+        taken: list[tuple[int, int, bool]] = []  # (seq, arrival, accepted) after each take
+
+        def take(since_ns: int, now_ns: int) -> None:
+            _take_targets(core, poll, since_ns, now_ns)
+            t = core._target
+            assert t is not None
+            taken.append((t[0].seq, t[1], t[2].ok))
+
+        pub.put(StewartLegTarget(5_000, 1, lengths, speeds, C.ENGAGE))
+        assert core._target is None  # nothing ran on publish: it waits for the take
+        take(1_000, 9_000)  # the stamp inside the window: the stamp
+        pub.put(StewartLegTarget(6_000, 2, lengths, speeds, C.ENGAGE))  # before the window
+        take(9_000, 13_000)
+        pub.put(StewartLegTarget(10**15, 3, lengths, speeds, C.HOLD))  # another clock
+        take(13_000, 17_000)
+        inf = (BASE, BASE, math.inf, BASE, BASE, BASE)
+        pub.put(StewartLegTarget(20_000, 4, inf, speeds, C.ENGAGE))
+        take(17_000, 21_000)
+        assert taken == [(1, 5_000, True), (2, 9_000, True), (3, 17_000, True), (4, 20_000, False)]
+        assert "not finite" in core.last_refusal
+    finally:
+        driver.close()
+
+
+def test_a_target_queued_before_activation_is_stale_at_the_first_cycle():
+    bus = InMemoryBus()
+    cfg = DriverConfig(controller=("127.0.0.1", 9), cell="test")
+    driver = StewartDriver(cfg, bus)
+    driver.configure()
+    try:
+        pub = bus.publisher(KEYS.stewart_leg_targets, StewartLegTarget)
+        old = time.monotonic_ns() - 10**9  # a target a second old, waiting in the ring
+        pub.put(StewartLegTarget(old, 1, (BASE,) * 6, (0.0,) * 6, C.ENGAGE))
+        driver.activate()
+        core = driver.core
+        assert core is not None
+        wait_until(lambda: core._target is not None, 2.0, "the target taken")
+        t = core._target
+        assert t is not None
+        age_s = (time.monotonic_ns() - t[1]) * 1e-9
+        assert age_s > cfg.target_timeout_s
+    finally:
+        driver.close()
