@@ -40,7 +40,7 @@ from hilmsg.errors import DecodeError, SafetyError
 from hilmsg.frames import Quat, Vec3
 from hilmsg.robot import MciState, MotorState, RapidState
 
-MAX_VALUES = 6  # joints, external joints, signals, forces per list (specs/egm.md)
+MAX_VALUES = 6  # joints, external joints, signals, forces per list (docs/egm/README.md, section 7)
 MAX_DNUM = 40
 MAX_ROTARY_DEG = 1.0e4
 MAX_LINEAR_MM = 1.0e6

@@ -1,7 +1,7 @@
 """The driver's own limits (IRB 7600 + track), SI, and the checks made on every target.
 
 Defaults come from the IRB 7600-500/2.55 datasheet values in
-``specs/kinematics.md``; the cell configuration overrides them. The track's
+``docs/kinematics.md`` (section 2, Parameters); the cell configuration overrides them. The track's
 travel, speed and acceleration belong to the installed IRBT 7004 and must be
 set from its data: the defaults here are placeholders of the right size.
 
@@ -28,11 +28,11 @@ def _rad(*deg: float) -> Joints6:
     return (r[0], r[1], r[2], r[3], r[4], r[5])
 
 
-# IRB 7600 (all variants), kinematics.md: A1 ±180°, A2 −60/+85°, A3 −180/+60°, A4 ±300°,
+# IRB 7600 (all variants), docs/kinematics.md: A1 ±180°, A2 −60/+85°, A3 −180/+60°, A4 ±300°,
 # A5 ±100°, A6 ±360°.
 IRB7600_LOWER_RAD = _rad(-180.0, -60.0, -180.0, -300.0, -100.0, -360.0)
 IRB7600_UPPER_RAD = _rad(180.0, 85.0, 60.0, 300.0, 100.0, 360.0)
-# IRB 7600-500/2.55 maximum axis speeds, kinematics.md: 75, 50, 55, 100, 100, 160 °/s.
+# IRB 7600-500/2.55 maximum axis speeds, docs/kinematics.md: 75, 50, 55, 100, 100, 160 °/s.
 IRB7600_500_SPEED_RAD_S = _rad(75.0, 50.0, 55.0, 100.0, 100.0, 160.0)
 # The datasheet gives no accelerations. Assumption until the installed robot's data is
 # entered: each axis may reach its maximum speed in 0.25 s (4 × speed per second).

@@ -1,6 +1,7 @@
 """The EGM wire schema (proto2, package ``abb.egm``), built from a descriptor at import.
 
-Written from the field table in ``specs/egm.md``; no generated code. proto2
+Written from ABB's field numbers (``docs/egm/README.md``, section 7; printed as
+``docs/egm/egm.proto``); no generated code. proto2
 matters on the wire: repeated doubles go *unpacked* and the leaf fields marked
 ``req`` are ``required`` (parsing still accepts a message that lacks one, so the
 codec checks :meth:`IsInitialized` itself).
@@ -196,7 +197,7 @@ EgmSensor: Any = _cls("EgmSensor")
 EgmSensorPathCorr: Any = _cls("EgmSensorPathCorr")
 EgmMeasuredForceRW6: Any = _cls("EgmMeasuredForceRW6")
 
-# Enum numbers used by the codec (the wire values of specs/egm.md).
+# Enum numbers used by the codec (the wire values of docs/egm/egm.proto).
 MSGTYPE_UNDEFINED, MSGTYPE_COMMAND, MSGTYPE_DATA, MSGTYPE_CORRECTION, MSGTYPE_PATH_CORRECTION = (
     0,
     1,

@@ -37,7 +37,7 @@ class StreamSpec:
 
     ``stale_after_s``: no sample for longer → the stream is stale (flagged in
     its status and, when ``required``, the device is DEGRADED). Defaults are a
-    few periods of the rates the estimator needs (``specs/control.md`` §4: IMU
+    few periods of the rates the estimator needs (``docs/control.md``, "Sensors and estimation": IMU
     200–1000 Hz, baro 25–50 Hz, GPS 1–10 Hz, camera 10–50 Hz).
     ``max_latency_s``: a sample measured longer ago than this on arrival is
     counted as late (still published, with its true stamp).

@@ -1,6 +1,6 @@
 """The one place pymavlink is imported: MAVLink 2, ``common`` dialect, chosen explicitly.
 
-pymavlink pitfalls (``specs/runtime.md``): its default dialect is now ``all``
+pymavlink pitfalls (``docs/runtime.md``, "pymavlink 2.4.50"): its default dialect is now ``all``
 (10–40 % slower to parse), and MAVLink 2 is selected by the process-global
 environment variable ``MAVLINK20``, which ``mavutil`` reads at import time.
 This module sets ``MAVLINK20=1`` before anything from pymavlink is imported and

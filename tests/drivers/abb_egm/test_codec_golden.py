@@ -117,7 +117,7 @@ def test_sensor_joint_bytes_rebuilt_by_hand():
     by_hand = header + planned + speed
     assert by_hand.hex() == SENSOR_JOINTS
     assert codec.encode_sensor_joints(5, 1000, Q_RAD, (TRACK_M,), (0.0,) * 6, (0.0,)) == by_hand
-    assert 140 <= len(by_hand) <= 150  # specs/egm.md: an EgmSensor is ~146 bytes
+    assert 140 <= len(by_hand) <= 150  # docs/egm/README.md, section 7: an EgmSensor is ~146 bytes
 
 
 def test_sensor_pose_and_path_correction_golden():

@@ -70,7 +70,7 @@ def test_streamed_targets_reach_the_emulated_joints_within_egm_lag():
 
     lags = [k * 0.002 for k in range(0, 51)]
     best = min(lags, key=rms)
-    # specs/egm.md: 10–20 ms of control lag on the robot, ~50 ms with filtering.
+    # docs/egm/README.md, section 7: 10–20 ms of control lag on the robot, ~50 ms with filtering.
     assert best <= 0.05, f"lag {best * 1e3:.0f} ms"
     assert rms(best) < 0.002  # rad, against a 0.1 rad sine
     t_ns, _, track = samples[-1]

@@ -1,4 +1,5 @@
-"""The project's EGM schema against the facts of specs/egm.md and a third party's descriptor."""
+"""The project's EGM schema against ABB's facts (docs/egm/README.md, section 7) and a third
+party's descriptor."""
 
 from abb_robot_client._egm_protobuf import egm_pb2 as peer
 
