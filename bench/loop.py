@@ -63,6 +63,11 @@ def _end_to_end(timeout_s: float = 240.0) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory(prefix="hilgw-bench-") as tmp:
         cell = emulated_cell_file(Path(tmp), cell="bench")
+        # Every reply's feedback: each IMU sample is matched to the first reply that carried
+        # its cycle's target (the driver's default publishes every other one in flight).
+        text = cell.read_text()
+        assert "[robot]\n" in text
+        cell.write_text(text.replace("[robot]\n", "[robot]\nfeedback_every_datagram = true\n", 1))
         cmd = [sys.executable, "-m", "gateway.cli", "run", "--config", str(cell), "--fly",
                "paper", "--exit", "--timeout", str(timeout_s)]  # fmt: skip
         proc = subprocess.run(

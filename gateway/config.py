@@ -228,6 +228,11 @@ class RobotSection(_Model):
     # along its speed until then). 40 ms = 10 cycles: a Python cell on a shared host sees
     # multi-millisecond stalls; a dedicated real-time host may use the driver's 20 ms.
     stale_ms: float = Field(40.0, ge=8.0, le=200.0)
+    # While streaming, the EGM driver publishes one RobotFeedback per 8 ms at most (every
+    # other datagram at 250 Hz; any change of state at once). True: every datagram's, for a
+    # recording that needs each reply (hilgw bench loop's end-to-end measure matches every
+    # IMU sample to the first reply that carried its cycle's target).
+    feedback_every_datagram: bool = False
     # Where the emulated robot starts (A1..A6 in degrees, the track in m).
     home_deg: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 30.0, 0.0)
     home_track_m: float = 1.0

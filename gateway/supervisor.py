@@ -112,6 +112,8 @@ def child_specs(cfg: CellConfig, cell_file: Path) -> list[Child]:
         str(r.stale_ms),
         *bus_args,
     ]
+    if r.feedback_every_datagram:
+        egm += ["--stream-feedback-ms", "0"]
     if r.track:
         egm += [
             "--track-min-m",

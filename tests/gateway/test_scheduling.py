@@ -89,3 +89,15 @@ print(seen[0][0], seen[0][1], BUS_PRIORITY_BELOW)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     policy, prio, below = map(int, out.stdout.split())
     assert policy == os.SCHED_FIFO and prio == 30 - below and 0 < below < 30
+
+
+def test_the_egm_driver_publishes_every_reply_s_feedback_only_when_the_cell_asks():
+    from gateway.config import RobotSection
+
+    def egm(cfg: CellConfig) -> list[str]:
+        (c,) = [c for c in child_specs(cfg, Path("cell.toml")) if c.name == "egm"]
+        return c.argv
+
+    assert "--stream-feedback-ms" not in egm(CellConfig())  # the driver's default, 8 ms
+    argv = egm(CellConfig(robot=RobotSection(feedback_every_datagram=True)))
+    assert argv[argv.index("--stream-feedback-ms") + 1] == "0"
