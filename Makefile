@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run serve test lint typecheck unit sim bench clean
+.PHONY: run serve test lint typecheck unit acceptance sim bench clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -38,6 +38,12 @@ unit: $(STAMP)
 	$(BIN)/pytest -q
 
 test: lint typecheck unit
+
+# Issue 14's acceptance on this host: the main job with the whole cell limited to one
+# core (scripts/cpu-limit 1.0). Its outcome depends on the host's hour (BENCHMARKS.md,
+# "Robustness"), so it is not part of `make test`.
+acceptance: $(STAMP)
+	$(BIN)/pytest -q -m acceptance
 
 clean:
 	rm -rf $(VENV) .mypy_cache .pytest_cache .ruff_cache

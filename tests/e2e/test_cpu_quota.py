@@ -19,7 +19,10 @@ import pytest
 from gateway.cell_files import emulated_cell_file
 from gateway.recorder import read_recording
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+# Not in `make test`: on this VM the same tree lands under the quota in a fast hour and
+# aborts in 3 of 6 runs in a slow one (BENCHMARKS.md, "Robustness"), so its verdict is the
+# host's hour as much as the code's; `make acceptance` runs it.
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.acceptance]
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "cpu-limit"
 
 
