@@ -347,6 +347,15 @@ class ZenohBus:
         self._declare(key, 8, lambda sample, rx: decode(sample.payload.to_bytes(), rx))
         return holder
 
+    def _undeclare(self, sub: Any) -> None:
+        """Withdraw a polled subscription (once; a second close does nothing)."""
+        with self._lock:
+            if sub not in self._owned:
+                return
+            self._owned.remove(sub)
+        with contextlib.suppress(Exception):
+            sub.undeclare()
+
     def poller(self, key: str, cls: type[M], capacity: int = 64) -> Poller[M]:
         ring: Any = self._zenoh.handlers.RingChannel(capacity)
         sub = self._keep(self._session.declare_subscriber(key, ring))
@@ -359,15 +368,7 @@ class ZenohBus:
                 return None  # closed: the subscription was undeclared
             return None if sample is None else bytes(sample.payload.to_bytes())
 
-        def close() -> None:
-            with self._lock:
-                if sub not in self._owned:
-                    return
-                self._owned.remove(sub)
-            with contextlib.suppress(Exception):
-                sub.undeclare()
-
-        return Poller(cls, take, close)
+        return Poller(cls, take, lambda: self._undeclare(sub))
 
     def poll_raw(self, key: str, capacity: int = 65536) -> RawPoller:
         ring: Any = self._zenoh.handlers.RingChannel(capacity)
@@ -387,15 +388,7 @@ class ZenohBus:
                     return out
                 append((str(sample.key_expr), sample.payload.to_bytes(), rx))
 
-        def close() -> None:
-            with self._lock:
-                if sub not in self._owned:
-                    return
-                self._owned.remove(sub)
-            with contextlib.suppress(Exception):
-                sub.undeclare()
-
-        return RawPoller(drain, close)
+        return RawPoller(drain, lambda: self._undeclare(sub))
 
     def declare_alive(self, key: str) -> None:
         self._keep(self._session.liveliness().declare_token(key))
