@@ -5,9 +5,11 @@ Examples::
     hilgw driver egm                                  # udp 127.0.0.1:6510, controller 127.0.0.1
     hilgw driver egm --bind GATEWAY_IP --controller ROBOT_IP   # a real cell (see docs/egm)
     hilgw driver egm --no-bus --status-s 1            # answer and hold; no Zenoh (a dry run)
+    hilgw driver egm --port 6510 --track-port 6511    # a real IRC5: the track in its own task
     hilgw emulate robot --sensor-port 6510            # the emulated controller, in another shell
 
-The controller's UdpUc device names this host's address and ``--port``. The
+The controller's UdpUc device names this host's address and ``--port`` (and, with the
+track in its own motion task, the track task's UdpUc device ``--track-port``). The
 driver answers every datagram from the first one on; it holds the measured
 position until fresh targets arrive on ``hil/<cell>/robot/joint_targets``
 (pose mode: ``pose_targets``), then ramps in. Stops cleanly on Ctrl-C or
@@ -28,6 +30,7 @@ from typing import Any
 
 from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
 from drivers.abb_egm.limits import JointLimits
+from drivers.abb_egm.pair import EgmPair, track_session_config
 from hilmsg.errors import ConfigError
 from hilmsg.signals import set_from_signal, wait
 
@@ -70,7 +73,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     g = p.add_argument_group("EGM")
     g.add_argument("--mode", choices=("joint", "pose"), default=d.mode)
-    g.add_argument("--no-track", action="store_true", help="no track as externalJoints[0]")
+    g.add_argument("--no-track", action="store_true", help="no track at all")
+    g.add_argument(
+        "--track-port",
+        type=int,
+        default=None,
+        help="the track is its own EGM session (its own motion task and UdpUc device, as a "
+        "real IRC5 guides a track), answered on this UDP port; the robot's session then "
+        "carries A1..A6 only. Without it the track travels in the robot's session as "
+        "externalJoints[0] (a single-session controller: see docs/egm/README.md)",
+    )
+    g.add_argument(
+        "--track-controller-port",
+        type=int,
+        default=0,
+        help="accept the track session's datagrams only from this source port (default 0: any)",
+    )
     g.add_argument(
         "--robotware",
         choices=("auto", "6.08", "6.10", "7.16"),
@@ -133,6 +151,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-level", default="INFO")
 
 
+def track_config_from_args(
+    args: argparse.Namespace, robot: EgmDriverConfig
+) -> EgmDriverConfig | None:
+    """The track session's configuration (``--track-port``), or None for one session."""
+    if args.track_port is None:
+        return None
+    if args.no_track:
+        raise ConfigError(
+            "--track-port and --no-track: the track is either its own session or absent"
+        )
+    if args.mode != "joint":
+        raise ConfigError("--track-port: the track's own session needs --mode joint")
+    return track_session_config(robot, args.track_port, args.track_controller_port)
+
+
 def config_from_args(args: argparse.Namespace) -> EgmDriverConfig:
     limits = JointLimits(
         track_min_m=args.track_min_m,
@@ -146,7 +179,7 @@ def config_from_args(args: argparse.Namespace) -> EgmDriverConfig:
         controller_host=args.controller,
         controller_port=args.controller_port,
         mode=args.mode,
-        has_track=not args.no_track,
+        has_track=not args.no_track and args.track_port is None,
         robotware=args.robotware,
         sample_rate=args.sample_rate,
         joint_limits=limits,
@@ -207,16 +240,17 @@ def run(args: argparse.Namespace) -> int:
     )
     try:
         cfg = config_from_args(args)
+        track_cfg = track_config_from_args(args, cfg)
     except ConfigError as exc:
         print(f"hilgw driver egm: {exc}", file=sys.stderr)
         return 2
     stop = StopSignal().install()
     bus: Any = None
     node: Any = None
-    driver: EgmDriver | None = None
+    driver: EgmDriver | EgmPair | None = None
     try:
         if args.no_bus:
-            driver = EgmDriver(cfg)
+            driver = EgmDriver(cfg) if track_cfg is None else EgmPair(cfg, track_cfg)
             driver.configure()
             if not args.inactive:
                 driver.activate()
@@ -228,18 +262,21 @@ def run(args: argparse.Namespace) -> int:
             listen = tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",))
             _realtime_bus_threads(cfg.rt_priority)
             bus = ZenohBus(BusConfig(listen=listen, connect=tuple(args.zenoh_connect)))
-            node = EgmNode(bus, cfg, Keys(args.cell), process=args.process)
+            node = EgmNode(bus, cfg, Keys(args.cell), process=args.process, track=track_cfg)
             node.start(activate=not args.inactive)
             driver = node.driver
         host, port = driver.address
-        print(f"hilgw driver egm: udp {host}:{port}, controller {cfg.controller_host}", flush=True)
+        where = f"udp {host}:{port}"
+        if isinstance(driver, EgmPair):
+            where = (
+                f"robot session udp {host}:{port}, track session udp %s:%d" % driver.track_address
+            )
+        print(f"hilgw driver egm: {where}, controller {cfg.controller_host}", flush=True)
         deadline = time.monotonic() + args.duration_s if args.duration_s > 0 else None
         period = args.status_s if args.status_s > 0 else 0.5
         while not wait(stop.event, period):
             if driver.state.name == "ERROR":
-                print(
-                    f"hilgw driver egm: endpoint failed: {driver.endpoint.error}", file=sys.stderr
-                )
+                print(f"hilgw driver egm: endpoint failed: {driver.error}", file=sys.stderr)
                 return 1
             if args.status_s > 0:
                 h = driver.health()
@@ -264,13 +301,19 @@ def run(args: argparse.Namespace) -> int:
             _summary(driver)
 
 
-def _summary(driver: EgmDriver) -> None:
-    """One line at exit: what the link did (also read by ``hilgw bench egm``)."""
+def _summary(driver: EgmDriver | EgmPair) -> None:
+    """One line at exit: what the link did (also read by ``hilgw bench egm``); with the
+    track in its own session, a second line for that session."""
+    if isinstance(driver, EgmPair):
+        _summary(driver.robot)
+        _summary(driver.track)
+        return
     s = driver.stats()
     if s is None:
         return
     print(
-        f"hilgw driver egm: summary rx {s.rx_valid} tx {s.tx_count} bad {s.rx_bad} "
+        f"hilgw driver egm: {'track session ' if driver.config.track_only else ''}"
+        f"summary rx {s.rx_valid} tx {s.tx_count} bad {s.rx_bad} "
         f"foreign {s.rx_foreign} lost {s.lost} dup {s.duplicates} late-order {s.reordered} "
         f"sessions {s.session} reply_us_median {s.reply_us_median:.1f} "
         f"reply_us_p99 {s.reply_us_p99:.1f} late_replies {s.late_replies} "

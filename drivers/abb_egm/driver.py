@@ -97,6 +97,11 @@ class EgmDriverConfig:
     controller_port: int = 0  # 0: any source port of controller_host
     mode: Literal["joint", "pose"] = "joint"
     has_track: bool = True  # the track travels as externalJoints[0] (mm on the wire)
+    # This session carries the track alone (its own mechanical unit in its own motion task,
+    # as a real IRC5 guides a track: docs/egm/README.md, section 7): externalJoints[0] in mm
+    # both ways, no robot joints. The robot's session then runs with has_track False, and
+    # :class:`drivers.abb_egm.pair.EgmPair` keeps the two in lockstep.
+    track_only: bool = False
     robotware: Literal["auto", "6.08", "6.10", "7.16"] = "auto"
     sample_rate: int = 1  # the controller's \\SampleRate in units of 4 ms
     joint_limits: JointLimits = field(default_factory=JointLimits)
@@ -137,6 +142,8 @@ class EgmDriverConfig:
     def __post_init__(self) -> None:
         if self.mode not in ("joint", "pose"):
             raise ConfigError(f"mode {self.mode!r}: 'joint' or 'pose'")
+        if self.track_only and (self.mode != "joint" or not self.has_track):
+            raise ConfigError("a track-only EGM session is a joint-mode session with a track")
         if self.robotware not in ("auto", "6.08", "6.10", "7.16"):
             raise ConfigError(f"robotware {self.robotware!r}: auto, 6.08, 6.10 or 7.16")
         if not 1 <= self.sample_rate <= 100:
@@ -277,6 +284,19 @@ class EgmDriver:
             self.streamer = PoseStreamer(cfg.pose_limits, cfg.joint_limits, cfg.streamer_config())
         jl = cfg.joint_limits
         self._fixed_track = 0.5 * (jl.track_min_m + jl.track_max_m)  # stands in without a track
+        # A track-only session's streamer keeps the six joints at mid range (never sent).
+        self._fixed_q = tuple(
+            0.5 * (a + b) for a, b in zip(jl.lower_rad, jl.upper_rad, strict=True)
+        )
+        # Set by an EgmPair: why the partner session cannot stream now ("" if it can); this
+        # session then holds too (ramps out and holds), and both ramp in together.
+        self.pair_gate: Callable[[int], str] | None = None
+        self._gate_reason = ""
+        # Set by an EgmPair on the robot's session: the track session's newest
+        # (track_m, track_planned_m, track_sent_m, streaming, hold_reason), merged into
+        # each RobotFeedback. A track-only session keeps it in ``track_state``.
+        self.track_source: Callable[[], tuple[float, float, float, bool, str] | None] | None = None
+        self.track_state: tuple[float, float, float, bool, str] | None = None
         self.endpoint = EgmEndpoint(
             self,
             self.codec,
@@ -318,6 +338,11 @@ class EgmDriver:
         ):
             return LifecycleState.ERROR
         return self._state
+
+    @property
+    def error(self) -> BaseException | None:
+        """Why the endpoint thread failed (None while it runs or before it starts)."""
+        return self.endpoint.error
 
     def configure(self) -> None:
         if self._state is not LifecycleState.UNCONFIGURED:
@@ -491,7 +516,7 @@ class EgmDriver:
         if self.config.mode != "joint" or last is None:
             return
         expected = last + self.endpoint.cycle_ns
-        target, enabled = self._target, self._enabled
+        target, enabled = self._target, self._enabled_at(expected)
         plan = self.streamer.plan_quick(expected, target, enabled, 1)
         if plan is None:
             return
@@ -512,7 +537,7 @@ class EgmDriver:
         if (
             prep is None
             or prep.target is not self._target
-            or prep.enabled != self._enabled
+            or prep.enabled != self._enabled_at(rx_ns)
             or prep.plan.generation != self.streamer.generation
             or abs(rx_ns - prep.expected_ns) > self._prepared_tol_ns
             or not self.link.steady(seqno, mci)
@@ -533,7 +558,7 @@ class EgmDriver:
         assert prep is not None
         self._prepared = None
         self.streamer.apply(prep.plan)
-        self._cmd = prep.plan.cmd
+        self._cmd = self._gated(prep.plan.cmd)
         self._cmd_target = prep.target
         self.prepared_replies += 1
 
@@ -541,9 +566,10 @@ class EgmDriver:
         if arrival.kind == "session" or arrival.motion_start:
             return None  # the streamer restarts from the measured position
         target = self._target
-        cmd = self.streamer.quick(rx_ns, target, self._enabled, arrival.cycles)
+        cmd = self.streamer.quick(rx_ns, target, self._enabled_at(rx_ns), arrival.cycles)
         if cmd is None:
             return None
+        cmd = self._gated(cmd)
         self._cmd = cmd
         self._cmd_target = target
         if (
@@ -561,7 +587,8 @@ class EgmDriver:
         if arrival.kind == "session" or arrival.motion_start:
             self.streamer.reset(measured, rx_ns)
         target = self._target
-        cmd = self.streamer.step(rx_ns, measured, target, self._enabled, arrival.cycles)
+        cmd = self.streamer.step(rx_ns, measured, target, self._enabled_at(rx_ns), arrival.cycles)
+        cmd = self._gated(cmd)
         self._cmd = cmd
         self._cmd_target = target
         return self._encode(cmd, rx_ns)
@@ -575,6 +602,10 @@ class EgmDriver:
             xd = None
         elif xd is None:
             xd = (0.0,) * 7
+        if self.config.track_only:  # the track's own session: externalJoints only
+            return codec.encode_sensor_joints_body(
+                (), x[6:7], None, xd[6:7] if xd is not None else None
+            )
         return codec.encode_sensor_joints_body(
             x[:6],
             x[6:7] if track else (),
@@ -620,7 +651,17 @@ class EgmDriver:
                 self._held.set()
             else:
                 self._held.clear()
-        if self._feedback_due(dg, cmd, rx_ns):
+        if self.config.track_only:
+            fb, pl = dg.feedback, dg.planned
+            assert fb is not None and fb.external  # checked by _measured
+            self.track_state = (
+                fb.external[0],
+                pl.external[0] if pl is not None and pl.external else 0.0,
+                cmd.x[6],
+                cmd.phase in (Phase.RAMP_IN, Phase.STREAM) and dg.mci is MciState.RUNNING,
+                cmd.reason,
+            )
+        elif self._feedback_due(dg, cmd, rx_ns):
             self._publish_feedback(dg, cmd, rx_ns, tx_ns)
         else:
             self.feedback_skipped += 1
@@ -636,6 +677,22 @@ class EgmDriver:
             self._tick(now_ns)
 
     # --- internals -----------------------------------------------------------------------------
+    def _enabled_at(self, now_ns: int) -> bool:
+        """Activated, and (in a pair) the partner session fit to stream at ``now_ns``."""
+        if not self._enabled:
+            return False
+        gate = self.pair_gate
+        if gate is None:
+            return True
+        self._gate_reason = gate(now_ns)
+        return not self._gate_reason
+
+    def _gated(self, cmd: Command) -> Command:
+        """A hold the pair's gate caused says so (the streamer says only "inactive")."""
+        if self._enabled and self._gate_reason and cmd.reason == "inactive":
+            return cmd._replace(reason=self._gate_reason)
+        return cmd
+
     def _measured(self, dg: RobotDatagram) -> tuple[float, ...]:
         fb = dg.feedback
         if fb is None:
@@ -646,6 +703,8 @@ class EgmDriver:
             track = fb.external[0]
         else:
             track = self._fixed_track
+        if self.config.track_only:
+            return (*self._fixed_q, track)
         if self.config.mode == "joint":
             q = fb.joints_rad
             if q is None or len(q) != 6:
@@ -663,9 +722,10 @@ class EgmDriver:
             if self.config.mode != "joint":
                 return None
             speed = t.track_speed_mps if self.config.has_track else 0.0
+            only = self.config.track_only
             return Setpoint(
-                (*t.q_rad, track),
-                (*t.qd_rad_s, speed),
+                (*(self._fixed_q if only else t.q_rad), track),
+                (*((0.0,) * 6 if only else t.qd_rad_s), speed),
                 t.stamp_ns,
                 rx_ns,
                 t.seq,
@@ -720,6 +780,22 @@ class EgmDriver:
         else:
             q_sent = zero6
             track_sent = x[7]
+        track_m = fb.external[0] if fb.external else 0.0
+        track_planned = pl.external[0] if pl is not None and pl.external else 0.0
+        track_sent = track_sent if self.config.has_track else 0.0
+        streaming = cmd.phase in (Phase.RAMP_IN, Phase.STREAM) and dg.mci is MciState.RUNNING
+        reason = cmd.reason
+        if self.track_source is not None:  # the track's own session, merged
+            ts = self.track_source()
+            if ts is None:
+                track_m = track_planned = track_sent = 0.0
+                streaming = False
+                reason = reason or "track session: no datagram yet"
+            else:
+                track_m, track_planned, track_sent, t_streaming, t_reason = ts
+                streaming = streaming and t_streaming
+                if not reason and t_reason:
+                    reason = f"track session: {t_reason}"
         self._seq += 1
         age_us = self._target_age_us(cmd, rx_ns)
         carried = self._cmd_target if age_us else None
@@ -730,9 +806,9 @@ class EgmDriver:
             robot_tm_ms=dg.tm_ms,
             session=self.link.session,
             q_rad=q if q is not None else zero6,
-            track_m=fb.external[0] if fb.external else 0.0,
+            track_m=track_m,
             q_planned_rad=qp if qp is not None else zero6,
-            track_planned_m=pl.external[0] if pl is not None and pl.external else 0.0,
+            track_planned_m=track_planned,
             p_RF_m=pose.p_m if pose is not None else (0.0, 0.0, 0.0),
             q_RF=pose.quat if pose is not None and pose.quat else (1.0, 0.0, 0.0, 0.0),
             motor=dg.motor,
@@ -740,10 +816,10 @@ class EgmDriver:
             rapid=dg.rapid,
             convergence_met=bool(dg.convergence_met),
             utilization_pct=dg.utilization_pct,
-            streaming=cmd.phase in (Phase.RAMP_IN, Phase.STREAM) and dg.mci is MciState.RUNNING,
+            streaming=streaming,
             q_sent_rad=q_sent,
-            track_sent_m=track_sent if self.config.has_track else 0.0,
-            hold_reason=cmd.reason,
+            track_sent_m=track_sent,
+            hold_reason=reason,
             period_us=self.link.last_period_ns / 1e3,
             reply_us=(tx_ns - rx_ns) / 1e3,
             target_age_us=age_us,

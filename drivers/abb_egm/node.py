@@ -26,6 +26,7 @@ import os
 import threading
 
 from drivers.abb_egm.driver import EgmDriver, EgmDriverConfig
+from drivers.abb_egm.pair import EgmPair
 from hilmsg.bus import Bus
 from hilmsg.health import DeviceHealth
 from hilmsg.keys import Keys
@@ -43,7 +44,11 @@ class EgmNode:
         config: EgmDriverConfig | None = None,
         keys: Keys | None = None,
         process: str = "egm",
+        track: EgmDriverConfig | None = None,
     ) -> None:
+        """``track``: the track's own EGM session (its own task and UdpUc device), kept in
+        lockstep with the robot's (:class:`~drivers.abb_egm.pair.EgmPair`); None: one
+        session (the track, if any, as the robot session's externalJoints)."""
         self.bus = bus
         self.keys = keys or Keys()
         self.process = process
@@ -52,7 +57,13 @@ class EgmNode:
         self._health_pub = bus.publisher(self.keys.health("robot"), DeviceHealth)
         # A Zenoh put drops rather than waits (congestion control DROP): safe on the endpoint
         # thread, after the reply, and one thread wake-up a cycle cheaper than a dispatcher.
-        self.driver = EgmDriver(cfg, on_feedback=self._feedback_pub.put, feedback_inline=True)
+        self.driver: EgmDriver | EgmPair
+        if track is None:
+            self.driver = EgmDriver(cfg, on_feedback=self._feedback_pub.put, feedback_inline=True)
+        else:
+            self.driver = EgmPair(
+                cfg, track, on_feedback=self._feedback_pub.put, feedback_inline=True
+            )
         key = self.keys.robot_joint_targets if cfg.mode == "joint" else self.keys.robot_pose_targets
         bus.subscribe_raw(key, self.driver.submit_raw)
         self._stop = threading.Event()

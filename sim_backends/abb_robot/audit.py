@@ -39,6 +39,8 @@ class CommandAudit:
     cycle_s: float = 0.004
     guard_slack: float = 2.0
     has_track: bool = True
+    # The track's own session (its own task): commands carry externalJoints[0] only.
+    track_only: bool = False
     commands: int = 0  # joint commands received and audited (the stream, in seqno order)
     ignored: int = 0  # duplicates and late datagrams
     sessions: int = 0
@@ -82,15 +84,24 @@ class CommandAudit:
     def add(self, dg: SensorDatagram, rx_ns: int = 0) -> list[str]:
         """Audit one received datagram; returns the reasons it breaks a limit."""
         pl = dg.planned
-        if pl is None or pl.joints_rad is None:
-            return []
         lim = self.limits
-        track = (pl.external[0],) if (self.has_track and pl.external) else ()
-        x = (*pl.joints_rad, *track)
+        names: tuple[str, ...] = AXIS_NAMES
+        lo, hi, speed, accel = lim.hard_lower, lim.hard_upper, lim.speed, lim.accel
+        if self.track_only:
+            if pl is None or not pl.external:
+                return []
+            x: tuple[float, ...] = (pl.external[0],)
+            xd: tuple[float, ...] = (dg.speed_external[0],) if dg.speed_external else (0.0,)
+            names, lo, hi, speed, accel = names[6:], lo[6:], hi[6:], speed[6:], accel[6:]
+        else:
+            if pl is None or pl.joints_rad is None:
+                return []
+            track = (pl.external[0],) if (self.has_track and pl.external) else ()
+            x = (*pl.joints_rad, *track)
+            sj = dg.speed_joints_rad_s or (0.0,) * 6
+            se = (dg.speed_external[0],) if (self.has_track and dg.speed_external) else ()
+            xd = (*sj, *se) if dg.speed_joints_rad_s is not None else (0.0,) * len(x)
         n = len(x)
-        sj = dg.speed_joints_rad_s or (0.0,) * 6
-        se = (dg.speed_external[0],) if (self.has_track and dg.speed_external) else ()
-        xd = (*sj, *se) if dg.speed_joints_rad_s is not None else (0.0,) * n
         prev = self._prev
         gap = 1
         if prev is not None:
@@ -101,18 +112,17 @@ class CommandAudit:
         if prev is None:
             self.sessions += 1
         reasons: list[str] = []
-        lo, hi = lim.hard_lower[:n], lim.hard_upper[:n]
-        speed = lim.speed[:n]
+        lo, hi, speed = lo[:n], hi[:n], speed[:n]
         for i, v in enumerate(x):
             if not math.isfinite(v):
-                reasons.append(f"{AXIS_NAMES[i]} not finite")
+                reasons.append(f"{names[i]} not finite")
             elif v < lo[i] - _EPS or v > hi[i] + _EPS:
-                reasons.append(f"{AXIS_NAMES[i]} {v:.6f} outside [{lo[i]:.6f}, {hi[i]:.6f}]")
+                reasons.append(f"{names[i]} {v:.6f} outside [{lo[i]:.6f}, {hi[i]:.6f}]")
         for i, v in enumerate(xd[:n]):
             r = abs(v) / speed[i]
             self.max_ff_ratio = max(self.max_ff_ratio, r)
             if not abs(v) <= speed[i] + _EPS:
-                reasons.append(f"{AXIS_NAMES[i]} speed ref {v:.6f} beyond {speed[i]:.6f}")
+                reasons.append(f"{names[i]} speed ref {v:.6f} beyond {speed[i]:.6f}")
         if prev is not None:
             _seq, tm, px, pxd = prev
             dt_s = ((dg.tm_ms - tm) % UINT32 + gap) * 1e-3  # whole ms: 1 ms of slack a step
@@ -130,12 +140,12 @@ class CommandAudit:
                 self.max_step_ratio = max(self.max_step_ratio, step / bound)
                 if not step <= bound + _EPS:
                     reasons.append(
-                        f"{AXIS_NAMES[i]} moved {step:.6f} in {gap} command(s) "
+                        f"{names[i]} moved {step:.6f} in {gap} command(s) "
                         f"({dt_s * 1e3:.0f} ms); the guard allows {bound:.6f}"
                     )
                 # Over lost commands too: the change over the whole elapsed time.
                 acc = abs(xd[i] - pxd[i]) / max(dt_s, gap * t)
-                accel_ratio = max(accel_ratio, acc / lim.accel[i])
+                accel_ratio = max(accel_ratio, acc / accel[i])
             self.max_ff_accel_ratio = max(self.max_ff_accel_ratio, accel_ratio)
             self.ff_accel_log.append((dg.seqno, accel_ratio))
             self.holds_at_reported += jumped

@@ -60,6 +60,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--cycle-ms", type=float, default=d.cycle_s * 1e3, help="4.032 on hardware")
     g.add_argument("--sample-rate", type=int, default=1, help="\\SampleRate in cycles")
     g.add_argument("--no-track", action="store_true", help="no externalJoints (track)")
+    g.add_argument(
+        "--track-only",
+        action="store_true",
+        help="play the track's own motion task: a session with externalJoints[0] only "
+        "(run a second emulator, --no-track, for ROB_1's session)",
+    )
     g.add_argument("--track-m", type=float, default=d.initial_track_m, help="initial track")
     g.add_argument("--track-min-m", type=float, default=jl.track_min_m)
     g.add_argument("--track-max-m", type=float, default=jl.track_max_m)
@@ -110,6 +116,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[RobotEmulatorConfig, Fau
         mode=args.mode,
         profile=Profile(args.robotware),
         has_track=not args.no_track,
+        track_only=args.track_only,
+        name="track" if args.track_only else "robot",
         motion=motion,
         limits=JointLimits(track_min_m=args.track_min_m, track_max_m=args.track_max_m),
         initial_track_m=args.track_m,

@@ -95,6 +95,11 @@ class RobotEmulatorConfig:
     mode: Literal["joint", "pose"] = "joint"
     profile: Profile = Profile.RW_7_16
     has_track: bool = True
+    # The track's own motion task (MultiMove, its own UdpUc device): the session carries
+    # the track alone, externalJoints[0] in mm both ways, no robot joints. The arm's
+    # six joints stay where they are in this controller's model (another session moves them).
+    track_only: bool = False
+    name: str = "robot"  # what the observer hears this session's changes as ("track": ...)
     motion: MotionParams = field(default_factory=MotionParams)
     limits: JointLimits = field(default_factory=JointLimits)  # the robot's own (hard) limits
     # A5 at 30° keeps the wrist away from its singularity.
@@ -127,6 +132,8 @@ class RobotEmulatorConfig:
             raise ConfigError(f"sample_rate {self.sample_rate}: 1..100")
         if self.mode not in ("joint", "pose"):
             raise ConfigError(f"mode {self.mode!r}: 'joint' or 'pose'")
+        if self.track_only and (self.mode != "joint" or not self.has_track):
+            raise ConfigError("a track-only EGM session is a joint-mode session with a track")
         for host in (self.sensor_host, self.bind_host):
             try:
                 socket.inet_aton(host)
@@ -297,9 +304,13 @@ class EmulatedRobot:
         self.audit: CommandAudit | None = None
         if cfg.audit_limits is not None and cfg.mode == "joint":
             self.audit = CommandAudit(
-                cfg.audit_limits, cfg.period_s, cfg.audit_guard_slack, cfg.has_track
+                cfg.audit_limits,
+                cfg.period_s,
+                cfg.audit_guard_slack,
+                cfg.has_track,
+                track_only=cfg.track_only,
             )
-        if cfg.mode == "joint" and fk is None and self.audit is None:
+        if cfg.mode == "joint" and fk is None and self.audit is None and not cfg.track_only:
             # The datagram written straight from the state (the same bytes, see wire.py).
             self._cycle_encoder = JointCycleEncoder(self._encoder, cfg.profile, cfg.has_track)
         self._publish()
@@ -634,6 +645,11 @@ class EmulatedRobot:
         if pl is None:
             return None
         cur = self._ref
+        if self.config.track_only:
+            if not pl.external:
+                return None
+            se = dg.speed_external or ()
+            return (*cur[:6], pl.external[0]), (0.0,) * 6 + (se[0] if se else 0.0,)
         if self.config.mode == "joint":
             j = pl.joints_rad
             if j is None:
@@ -785,7 +801,11 @@ class EmulatedRobot:
         track_ref: tuple[float, ...] | None = (ref[-1],) if cfg.has_track else None
         pose: Pose | None = None
         pose_ref: Pose | None = None
-        if cfg.mode == "joint":
+        joints: tuple[float, ...] | None
+        joints_ref: tuple[float, ...] | None
+        if cfg.track_only:
+            joints = joints_ref = None
+        elif cfg.mode == "joint":
             joints = x[:6]
             joints_ref = ref[:6]
             if self._fk is not None:
@@ -807,9 +827,14 @@ class EmulatedRobot:
             track = (*(track or (0.0,)), 0.0, 0.0, 0.0, 0.0, 0.0)
             track_ref = (*(track_ref or (0.0,)), 0.0, 0.0, 0.0, 0.0, 0.0)
         fb = Axes(joints, track, pose, clock, stamp)
-        if self.audit is not None and track is not None:
+        if self.audit is not None and cfg.track_only:
+            assert track is not None
+            self.audit.reported((track[0],))
+        elif self.audit is not None and track is not None:
+            assert joints is not None
             self.audit.reported((*joints, track[0]))
         elif self.audit is not None:
+            assert joints is not None
             self.audit.reported(tuple(joints))
         pl = Axes(joints_ref, track_ref, pose_pl, clock, stamp)
         speed = max(abs(v) / m for v, m in zip(self._v, self._law.speed_cap, strict=True))
@@ -1022,7 +1047,8 @@ class EmulatedRobot:
             return
         self._observed = now
         try:
-            for what, value, before in zip(("robot", "robot mci"), now, last, strict=True):
+            name = self.config.name
+            for what, value, before in zip((name, f"{name} mci"), now, last, strict=True):
                 if value != before:
                     obs(what, value)
         except Exception:  # an observer's bug must not stop the controller

@@ -84,6 +84,9 @@ class DeviceMonitor:
 
     def attach(self) -> None:
         self.cell.robot.observer = self.update
+        track = getattr(self.cell, "track", None)  # the track's own task, if any
+        if track is not None:
+            track.observer = self.update
         self.cell.stewart.observer = self.update
 
     def update(self, what: str, value: str) -> None:
@@ -100,6 +103,8 @@ class DeviceMonitor:
             resting = (
                 now.get("robot") == "at_rest"
                 and now.get("robot mci") not in (None, "RUNNING")
+                and now.get("track", "at_rest") == "at_rest"
+                and now.get("track mci") != "RUNNING"
                 and now.get("stewart legs") == "at_rest"
                 and now.get("stewart") not in (None, "ENGAGING", "ENGAGED")
             )

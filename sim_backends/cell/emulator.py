@@ -29,7 +29,7 @@ from controller.robot.model import RobotModel
 from hilmsg.frames import Quat, Vec3
 from sim_backends.abb_robot.emulator import EmulatedRobot, JointState, RobotEmulatorConfig
 from sim_backends.cell import kinematics
-from sim_backends.cell.host import DeviceHost
+from sim_backends.cell.host import DeviceHost, Hostable
 from sim_backends.cell.kinematics import HeadChain, deck_pose
 from sim_backends.flight_controller.emulator import FcEmulatorConfig, FlightControllerEmulator
 from sim_backends.flight_controller.truth import TruthState
@@ -196,6 +196,28 @@ class CellEmulatorConfig:
     stewart: EmulatorConfig
     fc: FcEmulatorConfig
     X_CP: np.ndarray
+    # The track in its own motion task (MultiMove): a second EGM session of the controller
+    # (``track_only``), on its own port, with its own seqno, timing and faults. None: the
+    # track (if any) travels in the robot's session.
+    track: RobotEmulatorConfig | None = None
+
+
+def merged_joints(
+    robot: Callable[[], JointState], track: Callable[[], JointState]
+) -> Callable[[], JointState]:
+    """The arm's joints from the robot's session, the track from the track's: the state of
+    the one physical robot that the two motion tasks move."""
+
+    def joints() -> JointState:
+        r, t = robot(), track()
+        return r._replace(
+            stamp_ns=max(r.stamp_ns, t.stamp_ns),
+            track_m=t.track_m,
+            track_speed_mps=t.track_speed_mps,
+            track_ref_m=t.track_ref_m,
+        )
+
+    return joints
 
 
 class EmulatedCell:
@@ -211,16 +233,24 @@ class EmulatedCell:
         # wake-ups (three devices on one host of two cores, rehearsing a lab of their own).
         self.stewart = StewartEmulator(replace(config.stewart, read_at_cycle=True))
         self.robot = EmulatedRobot(replace(config.robot, read_at_cycle=True))
+        self.track: EmulatedRobot | None = None
+        joints = self.robot.joints
+        if config.track is not None:
+            self.track = EmulatedRobot(replace(config.track, read_at_cycle=True))
+            joints = merged_joints(self.robot.joints, self.track.joints)
         self.truth = RobotHeadTruth(
             robot_model,
             config.X_CP,
-            self.robot.joints,
+            joints,
             self.stewart.truth,
             origin_ns=lambda: self.fc.start_ns,
         )
         self.fc = FlightControllerEmulator(config.fc, self.truth)
         # The robot first in every shared wake-up: its datagram's timing is the one measured.
-        self.host = DeviceHost([self.robot, self.stewart, self.fc])
+        devices: list[Hostable] = [self.robot, self.stewart, self.fc]
+        if self.track is not None:
+            devices.insert(1, self.track)
+        self.host = DeviceHost(devices)
         self._started = False
 
     def start(self) -> None:
@@ -233,14 +263,21 @@ class EmulatedCell:
         self.stewart.activate(host=self.host)
         self.robot.configure()
         self.robot.activate(host=self.host)
+        if self.track is not None:
+            # The track task's EGM clock is the robot's (one controller, one servo clock):
+            # both datagrams leave in the same tick, on two sockets, in two sessions.
+            self.track.cycle_origin_ns = origin
+            self.track.configure()
+            self.track.activate(host=self.host)
         self.fc.configure()
         self.fc.activate(start_ns=origin, host=self.host)
         self.host.start()
         self._started = True
         log.info(
-            "emulated cell: robot controller → %s:%d, Stewart controller on %s:%d, FC → %s",
+            "emulated cell: robot controller → %s:%d%s, Stewart controller on %s:%d, FC → %s",
             self.config.robot.sensor_host,
             self.config.robot.sensor_port,
+            f" (track task → :{self.config.track.sensor_port})" if self.config.track else "",
             *self.stewart.address,
             self.config.fc.connection,
         )
@@ -251,6 +288,7 @@ class EmulatedCell:
         for name, stop in (
             ("fc", self.fc.close),
             ("robot", self.robot.stop),
+            *((("track", self.track.stop),) if self.track is not None else ()),
             ("stewart", self.stewart.stop),
         ):
             try:

@@ -21,6 +21,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
+from typing import Any
 
 import pytest
 
@@ -413,3 +414,94 @@ def test_silent_sensor_raises_comm_timeout_fault_then_a_new_session_recovers() -
             sessions=c.audit.sessions,
             violations=c.audit.violations,
         )
+
+
+# --- the track in its own session: the pair, one session through the faults -------------------
+
+
+@contextmanager
+def pair_cell(up: LinkFaults, down: LinkFaults, seed: int = 3) -> Iterator[tuple[Any, ...]]:
+    """ROB_1's session direct, the track task's session through the fault proxy."""
+    from drivers.abb_egm.pair import EgmPair, track_session_config
+
+    proxy = NetFaultProxy(ProxyConfig(target=("127.0.0.1", 9), seed=seed))
+    proxy.configure()
+    rcfg = EgmDriverConfig(
+        port=0, has_track=False, ramp_s=0.1, health_period_s=0.1, joint_limits=LIMITS
+    )
+    pair = EgmPair(rcfg, track_session_config(rcfg, 0, controller_port=proxy.relay_address[1]))
+    pair.configure()
+    pair.activate()
+    proxy.set_target(pair.track_address)
+    proxy.set_faults(upstream=up, downstream=down)
+    common = {"motion": STREAMING, "audit_limits": LIMITS, "audit_guard_slack": 2.0}
+    robot = EmulatedRobot(
+        RobotEmulatorConfig(sensor_port=pair.address[1], has_track=False, **common)  # type: ignore[arg-type]
+    )
+    track = EmulatedRobot(
+        RobotEmulatorConfig(sensor_port=proxy.address[1], track_only=True, name="track", **common)  # type: ignore[arg-type]
+    )
+    feeder = Feeder(pair, moving())  # type: ignore[arg-type]
+    proxy.activate()
+    try:
+        robot.start()
+        track.start()
+        feeder.start()
+        yield pair, robot, track, proxy
+    finally:
+        feeder.stop()
+        pair.close()
+        robot.close()
+        track.close()
+        proxy.close()
+
+
+@pytest.mark.parametrize("level", list(LEVELS))
+def test_the_pair_keeps_every_command_of_both_sessions_within_limits(level: str) -> None:
+    """Faults on the track's session only: neither session's controller receives a command
+    beyond a limit, and both stream again on a clean link."""
+    up, down = LEVELS[level]
+    with pair_cell(up, down) as (pair, robot, track, proxy):
+
+        def streaming() -> bool:
+            fb = pair.feedback
+            return fb is not None and fb.hold_reason == "" and fb.streaming
+
+        wait_for(streaming, 10.0, "both sessions to stream")
+        start = robot.joints().stamp_ns
+        wait_for(lambda: robot.joints().stamp_ns - start > 2e9, 10.0, "2 s of cycles")
+        proxy.set_faults(LinkFaults(), LinkFaults())
+        wait_for(streaming, 6.0, "both streaming on the clean link")
+        for emu in (robot, track):
+            assert emu.audit is not None and emu.audit.violations == 0, emu.audit.last_violation
+            assert emu.audit.commands > 100 and emu.error is None
+        assert pair.error is None and proxy.error is None
+        record(
+            link="egm-pair",
+            level=level,
+            robot_commands=robot.audit.commands if robot.audit else 0,
+            track_commands=track.audit.commands if track.audit else 0,
+            robot_max_step_ratio=round(robot.audit.max_step_ratio, 3) if robot.audit else 0,
+            track_max_step_ratio=round(track.audit.max_step_ratio, 3) if track.audit else 0,
+            robot_stale_holds=pair.robot.streamer.stale_holds,
+        )
+
+
+def test_a_cut_track_link_holds_the_robot_within_its_limits_and_both_ramp_back() -> None:
+    with pair_cell(LinkFaults(), LinkFaults()) as (pair, robot, track, proxy):
+        wait_for(lambda: (fb := pair.feedback) is not None and fb.streaming, 10.0, "both streaming")
+        proxy.set_faults(upstream=LinkFaults(loss=1.0), downstream=LinkFaults())
+        wait_for(
+            lambda: "track session silent" in (pair.robot._cmd.reason if pair.robot._cmd else ""),
+            2.0,
+            "the robot's hold for the silent track session",
+        )
+        wait_for(lambda: pair.robot.phase is Phase.HOLD, 2.0, "the robot at rest")
+        proxy.set_faults(LinkFaults(), LinkFaults())
+        wait_for(
+            lambda: (fb := pair.feedback) is not None and fb.streaming and fb.hold_reason == "",
+            6.0,
+            "both streaming again",
+        )
+        assert robot.audit is not None and robot.audit.violations == 0, robot.audit.last_violation
+        assert track.audit is not None and track.audit.violations == 0, track.audit.last_violation

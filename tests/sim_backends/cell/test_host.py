@@ -97,6 +97,9 @@ def test_the_cell_streams_all_three_protocols_from_one_thread(tmp_path: Path) ->
     egm = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     egm.bind(("127.0.0.1", cfg.robot.egm_port))
     egm.settimeout(0.2)
+    rail = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the track task's own session
+    rail.bind(("127.0.0.1", cfg.robot.track_egm_port))
+    rail.settimeout(0.2)
     mav = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     mav.bind(("127.0.0.1", udp_port_of(cfg.mavlink.connection)))
     mav.settimeout(0.2)
@@ -106,10 +109,11 @@ def test_the_cell_streams_all_three_protocols_from_one_thread(tmp_path: Path) ->
     before = {t.name for t in threading.enumerate()}
     cell = EmulatedCell(cell_emulator_config(cfg, geom), geom.robot)
     cell.start()
-    counts = {"egm": 0, "imu": 0, "stewart": 0}
+    counts = {"egm": 0, "track": 0, "imu": 0, "stewart": 0}
     stop = threading.Event()
+    wrong: list[str] = []
 
-    def egm_peer() -> None:
+    def egm_peer() -> None:  # ROB_1's session: six joints, no external axis
         codec = EgmCodec(linear_external=(True,))
         seq = 0
         while not stop.is_set():
@@ -118,13 +122,30 @@ def test_the_cell_streams_all_three_protocols_from_one_thread(tmp_path: Path) ->
             except OSError:
                 continue
             fb = codec.decode_robot_fast(data).feedback
-            assert fb is not None and fb.joints_rad is not None and fb.external is not None
+            if fb is None or fb.joints_rad is None or fb.external:
+                wrong.append(f"robot session: {fb}")
+                continue
             seq += 1
             egm.sendto(
-                codec.encode_sensor_joints(seq, 0, fb.joints_rad, fb.external, (0.0,) * 6, (0.0,)),
-                addr,
+                codec.encode_sensor_joints(seq, 0, fb.joints_rad, (), (0.0,) * 6, None), addr
             )
             counts["egm"] += 1
+
+    def track_peer() -> None:  # the track's session: externalJoints[0] only
+        codec = EgmCodec(linear_external=(True,))
+        seq = 0
+        while not stop.is_set():
+            try:
+                data, addr = rail.recvfrom(65536)
+            except OSError:
+                continue
+            fb = codec.decode_robot_fast(data).feedback
+            if fb is None or fb.joints_rad or not fb.external:
+                wrong.append(f"track session: {fb}")
+                continue
+            seq += 1
+            rail.sendto(codec.encode_sensor_joints(seq, 0, (), fb.external, None, (0.0,)), addr)
+            counts["track"] += 1
 
     def mav_peer() -> None:
         framer = Framer(new_mav(255, 190), datagram=True)
@@ -150,7 +171,10 @@ def test_the_cell_streams_all_three_protocols_from_one_thread(tmp_path: Path) ->
             except (OSError, DecodeError):
                 continue
 
-    peers = [threading.Thread(target=f, daemon=True) for f in (egm_peer, mav_peer, stewart_peer)]
+    peers = [
+        threading.Thread(target=f, daemon=True)
+        for f in (egm_peer, track_peer, mav_peer, stewart_peer)
+    ]
     try:
         for p in peers:
             p.start()
@@ -166,7 +190,7 @@ def test_the_cell_streams_all_three_protocols_from_one_thread(tmp_path: Path) ->
         for p in peers:
             p.join(1.0)
         cell.stop()
-        for s in (egm, mav, plat):
+        for s in (egm, rail, mav, plat):
             s.close()
     assert new_threads & {"cell-devices"} and not new_threads & {
         "egm-robot",
@@ -174,7 +198,9 @@ def test_the_cell_streams_all_three_protocols_from_one_thread(tmp_path: Path) ->
         "fc-emulator",
     }
     assert (st.sent - sent0) / 2.0 == pytest.approx(250.0, rel=0.1)
+    assert not wrong, wrong[:3]
     assert got["egm"] == pytest.approx(250.0, rel=0.15)
+    assert got["track"] == pytest.approx(250.0, rel=0.15)
     assert got["imu"] == pytest.approx(250.0, rel=0.15)
     assert got["stewart"] >= 100  # one command per feedback received: the peer is the clock
     assert st.replies > 0 and cell.robot.error is None and cell.stewart.error is None

@@ -152,9 +152,13 @@ def test_the_monitor_logs_each_change_once_and_knows_when_all_rest(caplog) -> No
         class stewart:  # noqa: N801
             observer = None
 
+        class track:  # noqa: N801  (the track's own motion task and EGM session)
+            observer = None
+
     mon = DeviceMonitor(Cell())  # type: ignore[arg-type]
     mon.attach()
     assert Cell.robot.observer == mon.update and Cell.stewart.observer == mon.update
+    assert Cell.track.observer == mon.update
     with caplog.at_level(logging.INFO, logger="hilgw.emulate.cell"):
         for what, value in (
             ("robot", "at_rest"),
@@ -167,10 +171,14 @@ def test_the_monitor_logs_each_change_once_and_knows_when_all_rest(caplog) -> No
         assert not mon.at_rest.is_set()  # a running MCI: the robot may still move
         mon.update("robot mci", "ERROR")
         assert mon.at_rest.is_set()
+        mon.update("track mci", "RUNNING")  # the track's task still runs: not at rest
+        assert not mon.at_rest.is_set()
+        mon.update("track mci", "STOPPED")
+        assert mon.at_rest.is_set()
         mon.update("stewart", "ENGAGED")
         assert not mon.at_rest.is_set()
     lines = [r.getMessage() for r in caplog.records]
-    assert len(lines) == 6
+    assert len(lines) == 8
     assert all(line.startswith("emulated cell: t_unix=") for line in lines)
     assert lines[1].endswith(" robot mci RUNNING") and lines[-1].endswith(" stewart ENGAGED")
 
