@@ -73,6 +73,7 @@ def _emulated_raw(
     raw["zenoh"] = {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"]}
     raw.setdefault("api", {})["port"] = free_port()
     raw["robot"]["egm_port"] = free_port(socket.SOCK_DGRAM)
+    raw["robot"]["track_egm_port"] = free_port(socket.SOCK_DGRAM)
     raw["stewart"]["controller_port"] = free_port(socket.SOCK_DGRAM)
     raw.setdefault("mavlink", {})["connection"] = f"udpin:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"
     raw.setdefault("recorder", {})["dir"] = str(folder / "runs")

@@ -210,7 +210,15 @@ class RobotSection(_Model):
     egm_port: Port = 6510  # the driver's UDP port (the UdpUc device's remote port)
     egm_bind: str = LOOPBACK  # the driver's address (the UdpUc device's remote address)
     controller_host: str = LOOPBACK  # the only accepted source of EGM datagrams
-    track: bool = True
+    # How the track is guided (docs/egm/README.md, "The track"):
+    # "separate_task": its own mechanical unit in its own motion task (MultiMove), its own
+    #   UdpUc device and EGM session on track_egm_port: how a real IRC5 guides a track
+    #   (EGM guides one mechanical unit per motion task). The default; true means this.
+    # "robot_task": the track as externalJoints[0] of the robot's own session. Only for a
+    #   controller shown to support it (ABB's EGM does not guide a track that way).
+    # false: no track.
+    track: Literal["separate_task", "robot_task"] | bool = "separate_task"
+    track_egm_port: Port = 6511  # the track session's UDP port (the track task's UdpUc device)
     track_travel_m: tuple[float, float] = (0.0, 12.0)
     track_speed_mps: float = Field(1.0, gt=0.0, le=3.0)
     track_accel_mps2: float = Field(1.0, gt=0.0, le=10.0)
@@ -236,6 +244,16 @@ class RobotSection(_Model):
     # Where the emulated robot starts (A1..A6 in degrees, the track in m).
     home_deg: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 30.0, 0.0)
     home_track_m: float = 1.0
+
+    @field_validator("track", mode="before")
+    @classmethod
+    def _track_mode(cls, v: object) -> object:
+        return "separate_task" if v is True else v
+
+    @property
+    def track_session(self) -> Literal["separate_task", "robot_task"] | None:
+        """How the track is guided, or None without a track."""
+        return None if self.track is False else self.track  # type: ignore[return-value]
 
 
 class StewartSection(_Model):
@@ -297,6 +315,12 @@ class CellConfig(_Model):
         lo, hi = self.robot.track_travel_m
         if not hi - lo > 0.1:
             raise ValueError(f"robot.track_travel_m {self.robot.track_travel_m}: need max > min")
+        r = self.robot
+        if r.track_session == "separate_task" and r.track_egm_port == r.egm_port:
+            raise ValueError(
+                f"robot.track_egm_port {r.track_egm_port} is robot.egm_port: the track's "
+                "EGM session needs its own port (its own UdpUc device)"
+            )
         return self
 
     @property

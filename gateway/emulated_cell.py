@@ -94,7 +94,7 @@ def cell_emulator_config(cfg: CellConfig, geom: CellGeometry, seed: int = 0) -> 
         motion=motion,
         sensor_host=r.egm_bind,
         sensor_port=r.egm_port,
-        has_track=r.track,
+        has_track=r.track_session == "robot_task",
         limits=limits,
         initial_joints_rad=tuple(math.radians(a) for a in r.home_deg),  # type: ignore[arg-type]
         initial_track_m=r.home_track_m,
@@ -103,6 +103,17 @@ def cell_emulator_config(cfg: CellConfig, geom: CellGeometry, seed: int = 0) -> 
         # the drivers before the emulated cell so that the first datagrams are answered.
         rerun_after_s=1.0,
     )
+    track = None
+    if r.track_session == "separate_task":
+        # The track's own motion task: the same controller, its own UdpUc device and port,
+        # the track's convergence window (1 mm) and limits, A1..A6 held in its model.
+        track = replace(
+            robot,
+            sensor_port=r.track_egm_port,
+            has_track=True,
+            track_only=True,
+            name="track",
+        )
     stewart = EmulatorConfig(host=cfg.stewart.controller_host, port=cfg.stewart.controller_port)
     k = cfg.mapping.scale
     fc = FcEmulatorConfig(
@@ -111,4 +122,6 @@ def cell_emulator_config(cfg: CellConfig, geom: CellGeometry, seed: int = 0) -> 
         frame=FrameContext(),
         **cell_sensor_params(k),
     )
-    return CellEmulatorConfig(robot=robot, stewart=stewart, fc=fc, X_CP=geom.mapping.X_CP)
+    return CellEmulatorConfig(
+        robot=robot, stewart=stewart, fc=fc, X_CP=geom.mapping.X_CP, track=track
+    )

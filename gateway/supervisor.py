@@ -114,6 +114,8 @@ def child_specs(cfg: CellConfig, cell_file: Path) -> list[Child]:
     ]
     if r.feedback_every_datagram:
         egm += ["--stream-feedback-ms", "0"]
+    if r.track_session == "separate_task":
+        egm += ["--track-port", str(r.track_egm_port)]
     if r.track:
         egm += [
             "--track-min-m",

@@ -9,10 +9,20 @@ points (default 30, as in the paper) as a RAPID module: ``jointtarget`` and
 for the sensor head, ``PROC main()`` with timed ``MoveAbsJ`` (see
 ``docs/kinematics.md``, "RAPID export").
 
+With ``--config CELL`` the robot is the cell file's (variant, track travel and speed,
+tool), so that the module, the driver's limits and the loop describe one cell; without
+it, the paper's own cell (an IRB 7600-150/3.5 on a 12 m track).
+
+``--egm DIR`` writes instead the controller's side of the EGM sessions from the cell file
+(``drivers/abb_egm/rapid.py``): ``HilEgmRob.mod`` for the robot's task and
+``HilEgmTrack.mod`` for the track's own task, with the cell's start pose, ports and speed
+bounds (docs/egm/README.md, section 3).
+
 Example::
 
     hilgw export-rapid -o HilPaperRun.mod
     hilgw export-rapid --points 50 --variant 150/3.5 --track-length-m 12 -o run.mod
+    hilgw export-rapid --config gateway/cells/irc5-real.toml --egm docs/egm
 """
 
 from __future__ import annotations
@@ -21,6 +31,8 @@ import argparse
 import math
 import sys
 from pathlib import Path
+
+import numpy as np
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -31,6 +43,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("-o", "--output", default="-", help="output .mod file ('-' = stdout)")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="a cell file: its variant, track and tool (default: the paper's cell)",
+    )
+    p.add_argument(
+        "--egm",
+        metavar="DIR",
+        default=None,
+        help="write the EGM modules of the cell file's two tasks into DIR (needs --config)",
+    )
     p.add_argument("--points", type=int, default=30, help="number of points (paper: 30)")
     p.add_argument("--module-name", default="HilPaperRun", help="RAPID module name")
     p.add_argument("--variant", default="150/3.5", help="IRB 7600 variant (e.g. 500/2.55)")
@@ -62,7 +85,32 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.set_defaults(func=run)
 
 
+def _write_egm(args: argparse.Namespace) -> int:
+    from drivers.abb_egm.rapid import from_cell, robot_module, track_module
+    from gateway.config import load_cell
+    from hilmsg.errors import ConfigError
+
+    if args.config is None:
+        print(
+            "export-rapid: --egm needs --config CELL (the modules are the cell's)", file=sys.stderr
+        )
+        return 2
+    try:
+        cell = from_cell(load_cell(args.config), source=Path(args.config).name)
+    except ConfigError as exc:
+        print(f"export-rapid: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.egm)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in (("HilEgmRob", robot_module(cell)), ("HilEgmTrack", track_module(cell))):
+        (out / f"{name}.mod").write_text(text, encoding="utf-8")
+        print(f"wrote {out / name}.mod", file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.egm is not None:
+        return _write_egm(args)
     from controller.robot import RealTimeIk, RobotConfig, TrackParams, build_model, variant
     from controller.robot.paper_run import pick_points, plan_line
     from controller.robot.rapid import RapidPoint, rapid_module
@@ -71,15 +119,38 @@ def run(args: argparse.Namespace) -> int:
     from hilmsg.robot import Verdict
 
     try:
-        cfg = RobotConfig(
-            variant=variant(args.variant),
-            track=TrackParams(
-                travel_min_m=0.0,
-                travel_max_m=args.track_length_m,
-                speed_max_mps=args.track_speed_mps,
-            ),
-            X_FH=pose_xyz_rpy(0.0, 0.0, args.tool_z_m, math.pi, 0.0, 0.0),
-        )
+        cell_name = "the paper's cell"
+        if args.config is not None:
+            from gateway.config import load_cell
+
+            cell = load_cell(args.config)
+            r = cell.robot
+            if not r.track:
+                raise ConfigError("export-rapid: the paper's run needs a track (robot.track)")
+            cfg = RobotConfig(
+                variant=variant(r.variant),
+                track=TrackParams(
+                    travel_min_m=r.track_travel_m[0],
+                    travel_max_m=r.track_travel_m[1],
+                    speed_max_mps=r.track_speed_mps,
+                    accel_max_mps2=r.track_accel_mps2,
+                ),
+                X_FH=r.tool.matrix(),
+            )
+            cell_name = f"cell {cell.cell.name!r} ({Path(args.config).name})"
+            args.track_length_m = r.track_travel_m[1] - r.track_travel_m[0]
+            args.track_speed_mps = r.track_speed_mps
+            args.tool_z_m = float(np.linalg.norm(r.tool.matrix()[:3, 3]))
+        else:
+            cfg = RobotConfig(
+                variant=variant(args.variant),
+                track=TrackParams(
+                    travel_min_m=0.0,
+                    travel_max_m=args.track_length_m,
+                    speed_max_mps=args.track_speed_mps,
+                ),
+                X_FH=pose_xyz_rpy(0.0, 0.0, args.tool_z_m, math.pi, 0.0, 0.0),
+            )
         ik = RealTimeIk(build_model(cfg))
         start = [v / 1000.0 for v in args.start_mm]
         end = [v / 1000.0 for v in args.end_mm]
@@ -105,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
             f"From ({', '.join(f'{v:g}' for v in args.start_mm)}) mm to "
             f"({', '.join(f'{v:g}' for v in args.end_mm)}) mm in robot-cell coordinates (wobj0).",
             f"IRB 7600-{cfg.variant.name} on a {args.track_length_m:g} m track "
-            "(external axis A, mm);",
+            f"(external axis A, mm): {cell_name};",
             f"sensor head {args.tool_z_m * 1000:g} mm from the flange.",
             f"{len(points)} points of a {planned.duration_s:.2f} s rest-to-rest straight run,",
             "solved at 250 Hz by the project's IK: every sample REACHABLE, within the joint",

@@ -110,3 +110,11 @@ def test_the_main_job_flies_reports_and_exits(tmp_path):
     assert ("IDLE", "PREPARE") in phases and ("APPROACH", "TOUCHDOWN") in phases
     assert (flight_json.parent / "recording.mcap").stat().st_size > 10_000
     assert (flight_json.parent / "report.md").exists()
+    # The robot and its track flew as two EGM sessions (the track in its own task), each
+    # answered all flight long.
+    (egm_log,) = [p for p in tmp_path.glob("**/logs/egm.log")]
+    text = egm_log.read_text()
+    assert "robot session udp 127.0.0.1:" in text and "track session udp 127.0.0.1:" in text
+    for line in ("summary rx ", "track session summary rx "):
+        rx = int(text.split(f"hilgw driver egm: {line}")[-1].split()[0])
+        assert rx > 2000, (line, text[-2000:])

@@ -44,12 +44,22 @@ def test_every_documented_emulator_option_exists_and_every_option_is_documented(
     assert documented == options
 
 
-def test_the_rapid_module_has_the_arguments_the_docs_rely_on():
-    rapid = (DOCS / "HilEgm.mod").read_text()
-    arguments = (
-        "EGMSetupUC", "\\CommTimeout", "EGMActJoint", "\\J7", "\\MaxSpeedDeviation",
-        "EGMRunJoint", "\\NoWaitCond", "\\CondTime", "EGMStop", "ERR_UDPUC_COMM",
-    )  # fmt: skip
-    for needed in arguments:
-        assert needed in rapid, needed
-    assert '"HilEgmDevice"' in rapid
+def test_the_rapid_modules_have_the_arguments_the_docs_rely_on():
+    for name, unit, device in (
+        ("HilEgmRob.mod", "ROB_1", '"HilEgmRob"'),
+        ("HilEgmTrack.mod", "TRACK_1", '"HilEgmTrack"'),
+    ):
+        rapid = (DOCS / name).read_text()
+        arguments = (
+            "EGMGetId", f"EGMSetupUC {unit}", "\\CommTimeout", "EGMActJoint",
+            "\\MaxSpeedDeviation", "EGMRunJoint", "\\NoWaitCond", "\\CondTime",
+            "EGMGetState", "EGMStop", "WaitSyncTask", "EXIT;",
+        )  # fmt: skip
+        for needed in arguments:
+            assert needed in rapid, (name, needed)
+        assert device in rapid
+        # No handler for a fatal error, no \J7 (a 7-axis arm's joint, not a track), no
+        # \RampOutTime (no meaning with EGM_STOP_HOLD).
+        code = "\n".join(line.split("!", 1)[0] for line in rapid.splitlines())
+        for absent in ("ERROR", "\\J7", "\\RampOutTime"):
+            assert absent not in code, (name, absent)
