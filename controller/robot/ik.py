@@ -324,7 +324,12 @@ class RealTimeIk:
                 nearest = float(feasible[np.argmin(np.abs(feasible - clipped))])
                 first.append(clipped if abs(nearest - clipped) <= step else nearest)
             spread = feasible[np.linspace(0, feasible.size - 1, 7).round().astype(int)]
-            groups = [first, [float(v) for v in spread]]
+            # Last, every reachable sample of the travel (2 cm apart): a pose whose joint
+            # limits leave it only a narrow stretch of track is found there; only a pose
+            # that the first two groups miss pays for it.
+            tried = {*first, *(float(v) for v in spread)}
+            rest = [float(v) for v in feasible if float(v) not in tried]
+            groups = [first, [float(v) for v in spread], rest]
         axis = np.asarray(cfg.track.axis_R) if cfg.track is not None else np.zeros(3)
         outside = True
         best: FloatArray | None = None
@@ -400,7 +405,9 @@ class RealTimeIk:
 
         Raises ConfigError with the oracle's reason when the target is unreachable.
         """
-        check = self.reach(X_RH, branch=branch, reference=reference)
+        ref = np.asarray(reference, dtype=np.float64)
+        track_now = float(ref[0]) if self.robot.config.track is not None else None
+        check = self.reach(X_RH, branch=branch, reference=ref, track_m=track_now)
         if not check.reachable or check.q is None:
             raise ConfigError(f"cannot seed the IK: {check.reason}")
         q = check.q

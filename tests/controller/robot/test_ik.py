@@ -284,3 +284,35 @@ def test_options_and_state_validation() -> None:
         ik.initial_state([20.0, 0, 0, 0, 0, 0, 0])
     with pytest.raises(ConfigError, match="cannot seed"):
         ik.seed(head((5.0, 9.0, 0.5)), reference=np.zeros(7))
+
+
+@pytest.mark.parametrize("name", sorted(VARIANTS))
+def test_reach_and_seed_find_every_pose_made_from_in_limit_joints(name: str) -> None:
+    """Random in-limit joints and track (each branch's bands, A2/A3 coupling respected) →
+    the head pose → ``reach(X, branch=b)`` finds a solution and ``seed`` seeds from it,
+    for every variant: the track search does not miss a pose that a narrow stretch of
+    track reaches (issue 15, point 3)."""
+    from dataclasses import replace as dc_replace
+
+    cfg = dc_replace(CFG, variant=VARIANTS[name])
+    model = build_model(cfg)
+    ik = RealTimeIk(model, IkOptions())
+    rng = np.random.default_rng(15)
+    tested = 0
+    while tested < 60:
+        branch = int(rng.integers(0, 8))
+        lo, hi = ik._bounds[branch]
+        q = rng.uniform(lo + 1e-3, hi - 1e-3)
+        if branch_of(cfg.variant.geometry, q[1:]) != branch or not ik._a2a3_ok(q):
+            continue
+        tested += 1
+        X = model.fk_head(q)
+        check = ik.reach(X, branch=branch)
+        assert check.reachable, (name, branch, q.tolist(), check.reason)
+        # seed() from a reference far along the track still finds it.
+        ref = q.copy()
+        ref[0] = cfg.lower_margin[0] if q[0] > 0.5 * (lo[0] + hi[0]) else cfg.upper_margin[0]
+        state = ik.seed(X, reference=ref, branch=branch)
+        assert state.branch == branch
+        got = model.fk_head(state.q)
+        assert np.linalg.norm(got[:3, 3] - X[:3, 3]) < 1e-6
