@@ -284,12 +284,15 @@ class RealTimeIk:
         branch: int | None = None,
         reference: ArrayLike | None = None,
         track_m: float | None = None,
+        exhaustive: bool = True,
     ) -> ReachCheck:
         """Closed-form reachability of ``X_RH`` within the joint limits (with margins).
 
         With a track, ``track_m`` (e.g. the present one) and the preferred
         track position are tried first (the better solution of the two wins),
-        then a sweep of the travel.
+        then 7 positions spread over the travel, then (``exhaustive``) every
+        reachable 2 cm sample of it. The loop's cycle passes ``exhaustive=False``:
+        a truly unreachable pose would cost it the whole sweep every cycle.
         ``branch`` None accepts any branch; ``reference`` (nq,) picks the
         solution nearest to it (default: mid-range).
         """
@@ -328,7 +331,7 @@ class RealTimeIk:
             # limits leave it only a narrow stretch of track is found there; only a pose
             # that the first two groups miss pays for it.
             tried = {*first, *(float(v) for v in spread)}
-            rest = [float(v) for v in feasible if float(v) not in tried]
+            rest = [float(v) for v in feasible if float(v) not in tried] if exhaustive else []
             groups = [first, [float(v) for v in spread], rest]
         axis = np.asarray(cfg.track.axis_R) if cfg.track is not None else np.zeros(3)
         outside = True
@@ -664,7 +667,9 @@ class RealTimeIk:
         q_goal: FloatArray | None = None
         if target is not None and not converged:
             track_now = float(q0[0]) if self._arm0 else None
-            oracle = self.reach(X, branch=state.branch, reference=q0, track_m=track_now)
+            oracle = self.reach(
+                X, branch=state.branch, reference=q0, track_m=track_now, exhaustive=False
+            )
             if oracle.q is not None:
                 far = self._reconfiguration(oracle.q, q0)
                 if far is not None:
