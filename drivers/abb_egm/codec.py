@@ -562,7 +562,7 @@ class EgmCodec:
         _finite_out(joints_rad, "planned.joints")
         _finite_out(external, "planned.externalJoints")
         if (
-            len(joints_rad) == 6
+            (len(joints_rad) == 6 or (not joints_rad and speed_rad_s is None and external))
             and len(external) <= 1
             and (speed_rad_s is None or len(speed_rad_s) == 6)
             and (speed_external is None or len(speed_external) == 1)
@@ -598,7 +598,8 @@ class EgmCodec:
         speed_external: Sequence[float] | None,
     ) -> bytes:
         """The bytes protobuf writes for this cell's reply (six joints, at most one external
-        axis, no RAPID data), written directly: fields in number order, doubles unpacked.
+        axis, no RAPID data; or the track's own session: the external axis alone), written
+        directly: fields in number order, doubles unpacked.
         The same bytes as the message path (tests compare them), in one struct call for
         the full reply (joints, track, their speeds)."""
         joints = [v * _RAD for v in joints_rad]
@@ -611,7 +612,7 @@ class EgmCodec:
             args[25:37:2] = [v * _RAD for v in speed_rad_s]
             args[39] = self._ext_to_wire(speed_external)[0]
             return _FULL_BODY_PACK(*args)
-        planned = _joints_wire(0x0A, joints)
+        planned = _joints_wire(0x0A, joints) if joints else b""  # none: a track's own session
         if external:
             planned += _joints_wire(0x1A, self._ext_to_wire(external))
         out = bytes((0x12, len(planned))) + planned

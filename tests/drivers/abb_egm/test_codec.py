@@ -248,6 +248,24 @@ def test_header_plus_body_is_the_whole_sensor_message(seqno, tm, q, t, ff):
     assert codec.sensor_header(seqno, tm) + body == by_protobuf
 
 
+@given(
+    seqno=st.integers(0, 2**32 - 1),
+    tm=st.integers(0, 2**32 - 1),
+    t=track,
+    v=st.floats(-2.0, 2.0),
+    ff=st.booleans(),
+)
+def test_the_track_sessions_reply_is_protobufs_bytes(seqno, tm, t, v, ff):
+    """The track's own session: planned.externalJoints (and its speed) alone, no joints."""
+    m = schema.EgmSensor()
+    m.header.seqno, m.header.tm, m.header.mtype = seqno, tm, schema.MSGTYPE_CORRECTION
+    m.planned.externalJoints.joints.append(t * 1e3)
+    if ff:
+        m.speedRef.externalJoints.joints.append(v * 1e3)
+    body = codec.encode_sensor_joints_body((), (t,), None, (v,) if ff else None)
+    assert codec.sensor_header(seqno, tm) + body == m.SerializeToString()
+
+
 def test_peek_reads_seqno_and_mci_and_is_reused_by_the_full_decode():
     data = codec.encode_robot(robot_datagram(seqno=42))
     seqno, mci = codec.peek_robot(data)
