@@ -310,9 +310,11 @@ class EmulatedRobot:
                 cfg.has_track,
                 track_only=cfg.track_only,
             )
-        if cfg.mode == "joint" and fk is None and self.audit is None and not cfg.track_only:
+        if cfg.mode == "joint" and fk is None and self.audit is None:
             # The datagram written straight from the state (the same bytes, see wire.py).
-            self._cycle_encoder = JointCycleEncoder(self._encoder, cfg.profile, cfg.has_track)
+            self._cycle_encoder = JointCycleEncoder(
+                self._encoder, cfg.profile, cfg.has_track, track_only=cfg.track_only
+            )
         self._publish()
 
     # --- lifecycle ---------------------------------------------------------------------------

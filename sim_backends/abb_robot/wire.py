@@ -245,10 +245,15 @@ class JointCycleEncoder:
     force, collision, RAPID and torque fields, the state words, the clock of the second) are
     written once and kept."""
 
-    def __init__(self, encoder: RobotEncoder, profile: Profile, has_track: bool) -> None:
+    def __init__(
+        self, encoder: RobotEncoder, profile: Profile, has_track: bool, track_only: bool = False
+    ) -> None:
+        """``track_only``: the track's own session (feedBack/planned carry externalJoints
+        alone)."""
         self._enc = encoder
         self._profile = profile
-        self._has_track = has_track
+        self._has_track = has_track or track_only
+        self._track_only = track_only
         fields = profile.robot_fields
         self._util = "utilizationRate" in fields
         self._move = "moveIndex" in fields
@@ -290,6 +295,9 @@ class JointCycleEncoder:
         """joints (+ the track) and the clock fields of feedBack / planned; None: not finite."""
         if sum(q) * 0.0 != 0.0:  # NaN for any NaN or ±Inf
             return None
+        if self._track_only:
+            body = b"\x1a\x09" + _D_KEYED.pack(0x09, q[6] * self._track_scale) + clock
+            return _varint(len(body)) + body
         args = self._args
         args[1:12:2] = [
             q[0] * _RAD,
@@ -347,6 +355,8 @@ class JointCycleEncoder:
         return b"".join(parts)
 
 
+_D_KEYED = struct.Struct("<Bd")
+
 # The body of the sensor reply SensorDecoder reads itself: planned {joints ×6, external ×1},
 # speedRef {joints ×6, external ×1}, doubles unpacked (the driver's _FULL_BODY layout).
 _BODY = struct.Struct("<BBBB" + "Bd" * 6 + "BBBd" + "BBBB" + "Bd" * 6 + "BBBd")
@@ -356,6 +366,11 @@ _BODY_KEYS = (
 )  # fmt: skip
 _KEY_AT = (0, 1, 2, 3, 4, 6, 8, 10, 12, 14, 16, 17, 18, 20, 21, 22, 23, 24, 26, 28, 30, 32, 34,
            36, 37, 38)  # fmt: skip
+
+
+# The track session's reply: planned {externalJoints ×1}, speedRef {externalJoints ×1}.
+_TRACK_BODY = struct.Struct("<BBBBBdBBBBBd")
+_TRACK_BODY_KEYS = (0x12, 11, 0x1A, 9, 0x09, 0x1A, 11, 0x1A, 9, 0x09)
 
 
 def _read_varint(data: bytes, i: int) -> tuple[int, int]:
@@ -380,7 +395,7 @@ class SensorDecoder:
         self._linear = tuple(codec.linear_external)
         self._fast = self._linear == (True,) and codec.max_datagram_bytes >= 256
         self._last_body = b""
-        self._last: tuple[Axes, tuple[float, ...], tuple[float, ...]] | None = None
+        self._last: tuple[Axes, tuple[float, ...] | None, tuple[float, ...]] | None = None
 
     def decode(self, data: bytes) -> SensorDatagram:
         """What :meth:`EgmCodec.decode_sensor` returns for ``data`` (its errors too)."""
@@ -410,6 +425,17 @@ class SensorDecoder:
         body = data[end:]
         if body == self._last_body and self._last is not None:
             planned, sj, se = self._last
+        elif len(body) == _TRACK_BODY.size:  # the track's own session: externalJoints alone
+            *keys, t_mm, _k4, _n4, _k5, _n5, _k6, v_mm = _TRACK_BODY.unpack(body)
+            got_keys = (*keys, _k4, _n4, _k5, _n5, _k6)
+            if got_keys != _TRACK_BODY_KEYS or not (
+                -MAX_LINEAR_MM <= t_mm <= MAX_LINEAR_MM
+                and -MAX_SPEED_MM_S <= v_mm <= MAX_SPEED_MM_S
+            ):
+                return None
+            planned, sj, se = Axes(None, (t_mm * 1e-3,), None), None, (v_mm * 1e-3,)
+            self._last_body = body
+            self._last = (planned, sj, se)
         else:
             if len(body) != _BODY.size:
                 return None

@@ -2,11 +2,15 @@
 
 import math
 import random
+import re
 import struct
 from dataclasses import replace
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from drivers.abb_egm import schema
 from drivers.abb_egm.codec import Axes, EgmCodec, Pose, RobotDatagram
 from drivers.abb_egm.schema import Profile
 from hilmsg.errors import DecodeError, SafetyError
@@ -162,6 +166,32 @@ def _offset(arg_index: int) -> int:
     return struct.calcsize("<" + fmt[1 : 1 + arg_index])
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    seqno=st.integers(0, 2**32 - 1),
+    track=st.one_of(st.floats(-1e6, 1e6), st.sampled_from([math.nan, math.inf])),
+    speed=st.one_of(st.none(), st.floats(-1e5, 1e5), st.just(math.nan)),
+)
+def test_the_sensor_decoder_reads_the_track_sessions_reply_as_the_codec(seqno, track, speed):
+    """The track's own session: planned.externalJoints (and its speed) alone."""
+    codec = EgmCodec(linear_external=(True,))
+    dec = SensorDecoder(codec)
+    m = schema.EgmSensor()
+    m.header.seqno, m.header.tm, m.header.mtype = seqno, 7, schema.MSGTYPE_CORRECTION
+    m.planned.externalJoints.joints.append(track)
+    if speed is not None:
+        m.speedRef.externalJoints.joints.append(speed)
+    data = m.SerializeToString()
+    try:
+        want = codec.decode_sensor(data)
+    except DecodeError as exc:
+        with pytest.raises(DecodeError, match=re.escape(str(exc))):
+            dec.decode(data)
+        return
+    assert dec.decode(data) == want
+    assert dec.decode(data) == want  # the same body again: the kept result
+
+
 def test_the_emulated_robot_follows_a_sensor_the_same_with_either_reader() -> None:
     """The fast reader is the emulator's: a reference sent is the reference applied."""
     robot = EmulatedRobot(replace(RobotEmulatorConfig(), sensor_port=9))
@@ -175,12 +205,14 @@ def test_the_emulated_robot_follows_a_sensor_the_same_with_either_reader() -> No
     assert ref is not None and ref[0] == pytest.approx((0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 1.5))
 
 
-@pytest.mark.parametrize("has_track", [True, False])
+@pytest.mark.parametrize("has_track", [True, False, "track_only"])
 @pytest.mark.parametrize("profile", list(Profile))
 def test_a_cycle_written_from_the_state_is_the_datagram_the_codec_writes(has_track, profile):
     """EmulatedRobot's fast path (JointCycleEncoder) against _datagram + the codec, over a
-    session: moving, converging, stopping, RAPID restarts, motors off."""
-    cfg = RobotEmulatorConfig(has_track=has_track, profile=profile)
+    session: moving, converging, stopping, RAPID restarts, motors off (and the track's own
+    session: externalJoints alone)."""
+    only = has_track == "track_only"
+    cfg = RobotEmulatorConfig(has_track=bool(has_track), track_only=only, profile=profile)
     robot = EmulatedRobot(cfg)
     fast = robot._cycle_encoder
     assert fast is not None
