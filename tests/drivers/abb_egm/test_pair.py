@@ -305,3 +305,25 @@ def test_abb_robot_client_per_session_drives_the_emulated_pair():
     finally:
         arm.close()
         rail.close()
+
+
+def test_stale_targets_stop_both_sessions_within_their_limits_and_both_ramp_back():
+    """The loop stops publishing: each session stops its own axes within its limits and
+    holds (the controller's audit of each session: no command beyond a limit)."""
+    with pair_rig() as r:
+        feeder = Feeder(r.pair, sine_a1(amplitude=0.1, hz=0.5)).start()  # type: ignore[arg-type]
+        r.wait_streaming()
+        feeder.stop()
+        wait_for(
+            lambda: r.pair.robot.phase is Phase.HOLD and r.pair.track.phase is Phase.HOLD,
+            2.0,
+            "both sessions holding",
+        )
+        fb = r.wait_reason("stale target")
+        assert not fb.streaming
+        assert r.pair.robot.streamer.stale_holds >= 1 and r.pair.track.streamer.stale_holds >= 1
+        feeder = Feeder(r.pair, sine_a1(amplitude=0.1, hz=0.5)).start()  # type: ignore[arg-type]
+        try:
+            r.wait_streaming()
+        finally:
+            feeder.stop()
