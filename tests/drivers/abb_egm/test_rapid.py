@@ -60,6 +60,15 @@ def test_the_modules_say_what_the_cell_file_and_the_driver_say():
     assert float(arg["--track-speed-mps"]) == r.track_speed_mps
     # The start lies inside the travel the driver enforces.
     assert lo <= r.home_track_m <= hi
+    # The driver's joint limits (its defaults: hilgw run passes none) are this cell's
+    # variant's, as the loop has them (controller/robot/params.py).
+    from controller.robot.params import variant
+    from drivers.abb_egm.limits import JointLimits
+
+    v = variant(r.variant)
+    jl = JointLimits()
+    assert jl.speed_rad_s == pytest.approx(v.speed_max_rad_s)
+    assert jl.lower_rad == pytest.approx(v.lower_rad) and jl.upper_rad == pytest.approx(v.upper_rad)
 
 
 def test_modules_only_for_the_track_in_its_own_task_and_distinct_ports():
