@@ -110,6 +110,11 @@ def child_specs(cfg: CellConfig, cell_file: Path) -> list[Child]:
         r.controller_host,
         "--stale-ms",
         str(r.stale_ms),
+        # The joint limits of the cell's variant, from the table the loop plans with.
+        "--variant",
+        r.variant,
+        "--accel-ramp-s",
+        str(r.accel_ramp_s),
         *bus_args,
     ]
     if r.feedback_every_datagram:

@@ -108,6 +108,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="while streaming, one RobotFeedback per N ms at most (default %(default)s: "
         "every other datagram; 0: every datagram, e.g. for a full-rate recording)",
     )
+    g.add_argument(
+        "--variant",
+        default=None,
+        help="the IRB 7600 variant (e.g. 400/2.55): its joint ranges and speeds, as the loop "
+        "has them (controller/robot/params.py); default: the 500/2.55's",
+    )
+    g.add_argument(
+        "--accel-ramp-s",
+        type=float,
+        default=None,
+        help="with --variant: each joint's acceleration limit is its speed over this (the "
+        "cell file's robot.accel_ramp_s; default 0.25 s)",
+    )
     g.add_argument("--track-min-m", type=float, default=jl.track_min_m)
     g.add_argument("--track-max-m", type=float, default=jl.track_max_m)
     g.add_argument("--track-speed-mps", type=float, default=jl.track_speed_mps)
@@ -166,8 +179,27 @@ def track_config_from_args(
     return track_session_config(robot, args.track_port, args.track_controller_port)
 
 
+def variant_limits(name: str, accel_ramp_s: float | None = None) -> dict[str, tuple[float, ...]]:
+    """A1..A6 ranges, speeds and accelerations of an IRB 7600 variant, from the one table
+    the loop plans with (``controller/robot/params.py``)."""
+    from controller.robot.params import variant
+
+    v = variant(name)
+    ramp = 0.25 if accel_ramp_s is None else accel_ramp_s
+    if not ramp > 0.0:
+        raise ConfigError(f"--accel-ramp-s {ramp}: must be > 0")
+    return {
+        "lower_rad": v.lower_rad,
+        "upper_rad": v.upper_rad,
+        "speed_rad_s": v.speed_max_rad_s,
+        "accel_rad_s2": tuple(x / ramp for x in v.speed_max_rad_s),
+    }
+
+
 def config_from_args(args: argparse.Namespace) -> EgmDriverConfig:
+    joints = {} if args.variant is None else variant_limits(args.variant, args.accel_ramp_s)
     limits = JointLimits(
+        **joints,  # type: ignore[arg-type]
         track_min_m=args.track_min_m,
         track_max_m=args.track_max_m,
         track_speed_mps=args.track_speed_mps,

@@ -121,3 +121,35 @@ def test_the_offline_module_is_solved_for_the_cell_files_robot(tmp_path):
     assert "IRB 7600-150/3.5 on a 12 m track" in text and "cell.toml" in text
     tracks = [float(m) for m in re.findall(r"\],\[([-\d.]+),9E\+09", text)]
     assert tracks and all(0.0 <= t <= 12000.0 for t in tracks)
+
+
+def test_a_variant_change_reaches_the_loop_the_egm_driver_and_the_emulated_robot(tmp_path):
+    """One source of truth for the joint limits: a 400/2.55 (A1 100 deg/s, not the 500/2.55's
+    75) is what the loop plans within, what the EGM driver that hilgw run starts enforces, and
+    what the emulated robot moves within."""
+    import argparse
+    import math
+
+    from controller.robot.params import variant
+    from drivers.abb_egm.cli import config_from_args, register_driver
+    from gateway.cell import build_geometry
+    from gateway.emulated_cell import cell_emulator_config
+
+    cfg = parse_cell({"robot": {"variant": "400/2.55", "accel_ramp_s": 0.4}})
+    v = variant("400/2.55")
+    assert math.degrees(v.speed_max_rad_s[0]) == pytest.approx(100.0)
+    geom = build_geometry(cfg)
+    k = cfg.robot.plan_speed_fraction
+    assert geom.robot.config.variant.speed_max_rad_s == pytest.approx(
+        [k * s for s in v.speed_max_rad_s]
+    )
+    egm = next(c for c in child_specs(cfg, tmp_path / "cell.toml") if c.name == "egm").argv
+    parser = argparse.ArgumentParser()
+    register_driver(parser.add_subparsers())
+    args = parser.parse_args(egm[egm.index("egm") :])
+    jl = config_from_args(args).joint_limits
+    assert jl.speed_rad_s == pytest.approx(v.speed_max_rad_s)
+    assert jl.accel_rad_s2 == pytest.approx([s / 0.4 for s in v.speed_max_rad_s])
+    emu = cell_emulator_config(cfg, geom).robot.limits
+    assert emu.speed_rad_s == pytest.approx(v.speed_max_rad_s)
+    assert emu.accel_rad_s2 == pytest.approx(jl.accel_rad_s2)
