@@ -49,6 +49,7 @@ import numpy as np
 from controller.backstepping import Backstepping, ControllerState, Measured, Reference
 from controller.cell_mapping import (
     Allocation,
+    ScenarioCheck,
     allocate_deck,
     check_scenario,
     max_offset_one,
@@ -125,10 +126,14 @@ class PreparedScenario:
 
 
 def nominal_poses(
-    scenario: FlightScenario, dt_s: float, spec: ScenarioSpec | None = None
+    scenario: FlightScenario,
+    dt_s: float,
+    spec: ScenarioSpec | None = None,
+    phases: list[tuple[float, str]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(t, X_WB, X_WD) of the scenario flown on simulated time with ideal devices; with a
-    ``spec``, the whole loop on simulated sensors (what the estimated flight will fly)."""
+    ``spec``, the whole loop on simulated sensors (what the estimated flight will fly), and
+    ``phases`` (if given) filled with its phases, (time entered, name)."""
     if spec is None:
         trace = simulate(scenario)
     else:
@@ -138,6 +143,8 @@ def nominal_poses(
         if run.trace is None:
             raise ConfigError(f"scenario {spec.name}: the nominal run recorded no trace")
         trace = run.trace
+        if phases is not None:
+            phases[:] = [(float(t0), str(name)) for t0, name in run.phases]
     step = max(1, round(dt_s / 0.004))
     d = trace.data[::step]
     t = d[:, 0]
@@ -173,14 +180,15 @@ def check_job(
     geom = _GEOMETRY_CACHE.get(cfg_json)
     if geom is None:
         geom = _GEOMETRY_CACHE[cfg_json] = build_geometry(CellConfig.model_validate_json(cfg_json))
-    t, XB, XD = nominal_poses(scenario, 0.02, spec)
+    phases: list[tuple[float, str]] = []
+    t, XB, XD = nominal_poses(scenario, 0.02, spec, phases)
     check = check_scenario(
         geom.mapping, geom.new_ik(), geom.platform, t, XB, XD, geom.allocation, strict=False
     )
     q_start = np.array(check.q_robot[0]) if check.ok else None
     lengths = np.array(check.platform_lengths_m[0])
     if not check.ok:
-        return check.summary(), q_start, lengths
+        return _with_phases(check, phases), q_start, lengths
     margin = CellConfig.model_validate_json(cfg_json).loop.nav_margin_m if spec else 0.0
     if margin > 0.0:
         # The estimated flight deviates from the nominal by its navigation error: the
@@ -203,11 +211,37 @@ def check_job(
                     return (
                         f"the path shifted by {sign * margin:+.2f} m in world {name} (the "
                         f"navigation margin loop.nav_margin_m of a flight on the cell's "
-                        f"sensors) fails: {c.summary()}",
+                        f"sensors) fails: {_with_phases(c, phases)}",
                         q_start,
                         lengths,
                     )
     return "", q_start, lengths
+
+
+def phase_at(phases: list[tuple[float, str]], t_s: float) -> str:
+    """Which phase of ``phases`` ((time entered, name), in order) a time falls in, and how
+    far into it: "APPROACH, 2.1 s in" ("" without phases)."""
+    current: tuple[float, str] | None = None
+    for t0, name in phases:
+        if t0 <= t_s + 1e-9:
+            current = (t0, name)
+        else:
+            break
+    if current is None:
+        return ""
+    return f"{current[1]}, {t_s - current[0]:.1f} s in"
+
+
+def _with_phases(check: ScenarioCheck, phases: list[tuple[float, str]]) -> str:
+    """The check's verdict with the flight phase of each failure (what part of which phase
+    leaves the workspace)."""
+    if not phases or check.ok:
+        return check.summary()
+    return "; ".join(
+        f"{f.device} fails at t = {f.t_s:.3f} s ({phase_at(phases, f.t_s)}; sample {f.index}): "
+        f"{'; '.join(f.reasons)}"
+        for f in check.failures
+    )
 
 
 def _deck_pose(scenario: FlightScenario, t: float) -> np.ndarray:

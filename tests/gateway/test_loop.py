@@ -192,3 +192,28 @@ def test_the_compiled_platform_check_sends_the_reference_lengths_and_leaves_refu
     bad[0, 3] = math.nan
     assert loop._platform_lengths(bad) is None
     assert passed > 30 and refused > 30  # both sides of the limits were tried
+
+
+def test_a_failed_pre_arm_check_names_the_phase_and_how_far_into_it():
+    """Issue 15: the pre-arm check says what part of which phase leaves the workspace."""
+    import numpy as np
+
+    from controller.cell_mapping import ScenarioCheck, ScenarioFailure
+    from gateway.loop import _with_phases, phase_at
+
+    phases = [(0.0, "IDLE"), (0.0, "SEARCH"), (4.0, "TRACK"), (9.5, "APPROACH")]
+    assert phase_at(phases, 0.0) == "SEARCH, 0.0 s in"
+    assert phase_at(phases, 11.6) == "APPROACH, 2.1 s in"
+    assert phase_at([], 3.0) == ""
+    check = ScenarioCheck(
+        ok=False,
+        failures=(ScenarioFailure("robot", 290, 5.8, ("A3 beyond its limit",)),),
+        q_robot=np.zeros((1, 7)),
+        platform_lengths_m=np.zeros((1, 6)),
+        robot_verdicts=np.zeros(1, dtype=int),
+        platform_share=np.zeros(1),
+        max_robot_error_m=0.0,
+    )
+    text = _with_phases(check, phases)
+    assert text == "robot fails at t = 5.800 s (TRACK, 1.8 s in; sample 290): A3 beyond its limit"
+    assert _with_phases(check, []) == check.summary()
