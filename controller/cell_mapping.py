@@ -33,6 +33,7 @@ every sample before arming, and says at what time and why it fails.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import Enum
 
@@ -475,11 +476,18 @@ class ScenarioCheck:
     platform_share: FloatArray  # (N,) translation share taken by the platform
     max_robot_error_m: float  # largest head position error over the sent commands
 
-    def summary(self) -> str:
+    def summary(self, where: Callable[[float], str] | None = None) -> str:
+        """The verdict in words; ``where`` (a scenario time → e.g. its flight phase) adds
+        what part of the flight each failure is in."""
         if self.ok:
             return "scenario reachable: every sample of the robot and the platform passes"
+
+        def at(f: ScenarioFailure) -> str:
+            part = where(f.t_s) if where is not None else ""
+            return f"{part}; sample {f.index}" if part else f"sample {f.index}"
+
         return "; ".join(
-            f"{f.device} fails at t = {f.t_s:.3f} s (sample {f.index}): {'; '.join(f.reasons)}"
+            f"{f.device} fails at t = {f.t_s:.3f} s ({at(f)}): {'; '.join(f.reasons)}"
             for f in self.failures
         )
 

@@ -210,7 +210,7 @@ class RobotSection(_Model):
     egm_port: Port = 6510  # the driver's UDP port (the UdpUc device's remote port)
     egm_bind: str = LOOPBACK  # the driver's address (the UdpUc device's remote address)
     controller_host: str = LOOPBACK  # the only accepted source of EGM datagrams
-    # How the track is guided (docs/egm/README.md, "The track"):
+    # How the track is guided (docs/egm/README.md, section 1):
     # "separate_task": its own mechanical unit in its own motion task (MultiMove), its own
     #   UdpUc device and EGM session on track_egm_port: how a real IRC5 guides a track
     #   (EGM guides one mechanical unit per motion task). The default; true means this.

@@ -74,12 +74,10 @@ def cell_sensor_params(k: float) -> dict[str, Any]:
 def cell_emulator_config(cfg: CellConfig, geom: CellGeometry, seed: int = 0) -> CellEmulatorConfig:
     r = cfg.robot
     lo, hi = r.track_travel_m
-    from drivers.abb_egm.cli import variant_limits
-
     # The emulated robot's own axis limits: the cell's variant (the table the loop and the
     # EGM driver use), its track's travel and speed.
     limits = replace(
-        JointLimits(**variant_limits(r.variant, r.accel_ramp_s)),  # type: ignore[arg-type]
+        JointLimits.of_variant(r.variant, r.accel_ramp_s),
         track_min_m=lo,
         track_max_m=hi,
         track_speed_mps=r.track_speed_mps,

@@ -235,13 +235,7 @@ def phase_at(phases: list[tuple[float, str]], t_s: float) -> str:
 def _with_phases(check: ScenarioCheck, phases: list[tuple[float, str]]) -> str:
     """The check's verdict with the flight phase of each failure (what part of which phase
     leaves the workspace)."""
-    if not phases or check.ok:
-        return check.summary()
-    return "; ".join(
-        f"{f.device} fails at t = {f.t_s:.3f} s ({phase_at(phases, f.t_s)}; sample {f.index}): "
-        f"{'; '.join(f.reasons)}"
-        for f in check.failures
-    )
+    return check.summary((lambda t: phase_at(phases, t)) if phases else None)
 
 
 def _deck_pose(scenario: FlightScenario, t: float) -> np.ndarray:

@@ -179,31 +179,19 @@ def track_config_from_args(
     return track_session_config(robot, args.track_port, args.track_controller_port)
 
 
-def variant_limits(name: str, accel_ramp_s: float | None = None) -> dict[str, tuple[float, ...]]:
-    """A1..A6 ranges, speeds and accelerations of an IRB 7600 variant, from the one table
-    the loop plans with (``controller/robot/params.py``)."""
-    from controller.robot.params import variant
-
-    v = variant(name)
-    ramp = 0.25 if accel_ramp_s is None else accel_ramp_s
-    if not ramp > 0.0:
-        raise ConfigError(f"--accel-ramp-s {ramp}: must be > 0")
-    return {
-        "lower_rad": v.lower_rad,
-        "upper_rad": v.upper_rad,
-        "speed_rad_s": v.speed_max_rad_s,
-        "accel_rad_s2": tuple(x / ramp for x in v.speed_max_rad_s),
-    }
-
-
 def config_from_args(args: argparse.Namespace) -> EgmDriverConfig:
-    joints = {} if args.variant is None else variant_limits(args.variant, args.accel_ramp_s)
-    limits = JointLimits(
-        **joints,  # type: ignore[arg-type]
-        track_min_m=args.track_min_m,
-        track_max_m=args.track_max_m,
-        track_speed_mps=args.track_speed_mps,
-        track_accel_mps2=args.track_accel_mps2,
+    track = {
+        "track_min_m": args.track_min_m,
+        "track_max_m": args.track_max_m,
+        "track_speed_mps": args.track_speed_mps,
+        "track_accel_mps2": args.track_accel_mps2,
+    }
+    limits = (
+        JointLimits(**track)
+        if args.variant is None
+        else JointLimits.of_variant(
+            args.variant, 0.25 if args.accel_ramp_s is None else args.accel_ramp_s, **track
+        )
     )
     return EgmDriverConfig(
         bind_host=args.bind,

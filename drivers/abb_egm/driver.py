@@ -290,7 +290,7 @@ class EgmDriver:
         )
         # Set by an EgmPair: why the partner session cannot stream now ("" if it can); this
         # session then holds too (ramps out and holds), and both ramp in together.
-        self.pair_gate: Callable[[int], str] | None = None
+        self.pair_gate: Callable[[], str] | None = None
         self._gate_reason = ""
         # Set by an EgmPair on the robot's session: the track session's newest
         # (track_m, track_planned_m, track_sent_m, streaming, hold_reason), merged into
@@ -516,7 +516,7 @@ class EgmDriver:
         if self.config.mode != "joint" or last is None:
             return
         expected = last + self.endpoint.cycle_ns
-        target, enabled = self._target, self._enabled_at(expected)
+        target, enabled = self._target, self._enabled_now()
         plan = self.streamer.plan_quick(expected, target, enabled, 1)
         if plan is None:
             return
@@ -537,7 +537,7 @@ class EgmDriver:
         if (
             prep is None
             or prep.target is not self._target
-            or prep.enabled != self._enabled_at(rx_ns)
+            or prep.enabled != self._enabled_now()
             or prep.plan.generation != self.streamer.generation
             or abs(rx_ns - prep.expected_ns) > self._prepared_tol_ns
             or not self.link.steady(seqno, mci)
@@ -566,7 +566,7 @@ class EgmDriver:
         if arrival.kind == "session" or arrival.motion_start:
             return None  # the streamer restarts from the measured position
         target = self._target
-        cmd = self.streamer.quick(rx_ns, target, self._enabled_at(rx_ns), arrival.cycles)
+        cmd = self.streamer.quick(rx_ns, target, self._enabled_now(), arrival.cycles)
         if cmd is None:
             return None
         cmd = self._gated(cmd)
@@ -587,7 +587,7 @@ class EgmDriver:
         if arrival.kind == "session" or arrival.motion_start:
             self.streamer.reset(measured, rx_ns)
         target = self._target
-        cmd = self.streamer.step(rx_ns, measured, target, self._enabled_at(rx_ns), arrival.cycles)
+        cmd = self.streamer.step(rx_ns, measured, target, self._enabled_now(), arrival.cycles)
         cmd = self._gated(cmd)
         self._cmd = cmd
         self._cmd_target = target
@@ -677,14 +677,15 @@ class EgmDriver:
             self._tick(now_ns)
 
     # --- internals -----------------------------------------------------------------------------
-    def _enabled_at(self, now_ns: int) -> bool:
-        """Activated, and (in a pair) the partner session fit to stream at ``now_ns``."""
+    def _enabled_now(self) -> bool:
+        """Activated, and (in a pair) the partner session fit to stream (judged on this
+        session's newest datagram)."""
         if not self._enabled:
             return False
         gate = self.pair_gate
         if gate is None:
             return True
-        self._gate_reason = gate(now_ns)
+        self._gate_reason = gate()
         return not self._gate_reason
 
     def _gated(self, cmd: Command) -> Command:

@@ -60,6 +60,26 @@ class JointLimits:
     speed_tolerance: float = 0.05
     accel_tolerance: float = 0.5
 
+    @classmethod
+    def of_variant(cls, name: str, accel_ramp_s: float = 0.25, **fields: float) -> JointLimits:
+        """An IRB 7600 variant's A1..A6 ranges and speeds, from the one table the loop plans
+        with (``controller/robot/params.py``); each acceleration limit is the speed over
+        ``accel_ramp_s`` (the cell file's ``robot.accel_ramp_s``). ``fields``: the others
+        (the track's)."""
+        from controller.robot.params import variant
+
+        if not accel_ramp_s > 0.0:
+            raise ConfigError(f"accel_ramp_s {accel_ramp_s}: must be > 0")
+        v = variant(name)
+        q = v.speed_max_rad_s
+        return cls(
+            lower_rad=v.lower_rad,  # type: ignore[arg-type]
+            upper_rad=v.upper_rad,  # type: ignore[arg-type]
+            speed_rad_s=q,  # type: ignore[arg-type]
+            accel_rad_s2=tuple(x / accel_ramp_s for x in q),  # type: ignore[arg-type]
+            **fields,
+        )
+
     def __post_init__(self) -> None:
         for name in ("lower_rad", "upper_rad", "speed_rad_s", "accel_rad_s2"):
             values = getattr(self, name)

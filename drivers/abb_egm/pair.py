@@ -11,7 +11,8 @@ streamer and every check of one driver) and keeps them in lockstep:
   message (the same ``stamp_ns`` and ``seq``); each streams its own axes of it, each
   checked against the limits (the robot's session holds the track at mid travel in its
   streamer, the track's session the joints at mid range: axes that are never sent);
-* **a hold of both**: when either session stalls (no datagram within ``stall_s``), leaves
+* **a hold of both**: when either session stalls (none of its datagrams while the other
+  had a target's staleness worth of them, ``stale_after_s`` / cycle), leaves
   RUNNING (its RAPID task or motion stopped) or refuses a target, the other holds too
   (ramps out within its limits and holds, with the partner's reason as its hold reason);
 * **a ramp-in of both together**: neither streams until both sessions are RUNNING and fresh,
@@ -65,7 +66,6 @@ class EgmPair:
         track: EgmDriverConfig,
         on_feedback: Callable[[RobotFeedback], None] | None = None,
         feedback_inline: bool = False,
-        stall_s: float | None = None,
     ) -> None:
         if robot.has_track or robot.track_only:
             raise ConfigError("EgmPair: the robot's session carries no track (has_track False)")
@@ -81,15 +81,15 @@ class EgmPair:
         # of datagrams (stale_after_s / cycle: 5 at 20 ms, 10 at 40 ms) since the partner's
         # last one. Counted in the other session's datagrams, not in time: a host stall that
         # holds both sessions' datagrams back (a shared 2-core host) is not a stall of one.
-        stale = robot.streamer_config().stale_after_s if stall_s is None else stall_s
+        stale = robot.streamer_config().stale_after_s
         self._stall_n = {
             "track": max(2, math.ceil(stale / robot.cycle_s)),
             "robot": max(2, math.ceil(stale / track.cycle_s)),
         }
         # name -> (the partner's datagram count seen, this session's count then)
         self._watch: dict[str, tuple[int, int]] = {}
-        self.robot.pair_gate = lambda now: self._unfit(self.track, "track", self.robot)
-        self.track.pair_gate = lambda now: self._unfit(self.robot, "robot", self.track)
+        self.robot.pair_gate = lambda: self._unfit(self.track, "track", self.robot)
+        self.track.pair_gate = lambda: self._unfit(self.robot, "robot", self.track)
         self.robot.track_source = lambda: self.track.track_state
 
     def _unfit(self, d: EgmDriver, name: str, me: EgmDriver) -> str:

@@ -156,6 +156,25 @@ _SUPERVISE = """\
 """
 
 
+def _run_and_exit(module: str, other_task: str) -> list[str]:
+    """The end of ``main`` (meet the other task, stream, meet again, EXIT) and the start of
+    ``hil_egm_run``: the same in both modules."""
+    return [
+        f"        ! Both tasks open their sessions together ({other_task} waits here too).",
+        "        WaitSyncTask hil_sync_start, hil_egm_tasks;",
+        "        hil_egm_run;",
+        "        WaitSyncTask hil_sync_stop, hil_egm_tasks;",
+        f'        TPWrite "{module}: stream ended";',
+        "        ! EXIT ends the cycle in every run mode (continuous too): restart from main.",
+        "        EXIT;",
+        "    ENDPROC",
+        "",
+        "    PROC hil_egm_run()",
+        "        EGMReset hil_egm_id;",
+        "        EGMGetId hil_egm_id;",
+    ]
+
+
 def robot_module(c: EgmRapidCell, name: str = "HilEgmRob") -> str:
     """The module of the robot's task: ROB_1 in EGM joint mode, A1..A6 in degrees."""
     start = ", ".join(_n(a) for a in c.start_deg)
@@ -195,18 +214,7 @@ def robot_module(c: EgmRapidCell, name: str = "HilEgmRob") -> str:
         "        hil_nudge := hil_start;",
         "        hil_nudge.robax.rax_6 := hil_nudge.robax.rax_6 + 0.0001;",
         "        MoveAbsJ hil_nudge, v10, fine, tool0;",
-        f"        ! Both tasks open their sessions together ({c.track_task} waits here too).",
-        "        WaitSyncTask hil_sync_start, hil_egm_tasks;",
-        "        hil_egm_run;",
-        "        WaitSyncTask hil_sync_stop, hil_egm_tasks;",
-        f'        TPWrite "{name}: stream ended";',
-        "        ! EXIT ends the cycle in every run mode (continuous too): restart from main.",
-        "        EXIT;",
-        "    ENDPROC",
-        "",
-        "    PROC hil_egm_run()",
-        "        EGMReset hil_egm_id;",
-        "        EGMGetId hil_egm_id;",
+        *_run_and_exit(name, c.track_task),
         "        ! \\Joint: joint mode. \\CommTimeout: seconds without a sensor datagram before",
         "        ! event 41822 stops the motion (the gateway's watchdog).",
         "        EGMSetupUC ROB_1, hil_egm_id, hil_egm_config, hil_egm_device",
@@ -276,18 +284,7 @@ def track_module(c: EgmRapidCell, name: str = "HilEgmTrack") -> str:
         "        hil_nudge := hil_start;",
         "        hil_nudge.extax.eax_a := hil_nudge.extax.eax_a + 0.1;",
         "        MoveExtJ hil_nudge, v10, fine;",
-        f"        ! Both tasks open their sessions together ({c.robot_task} waits here too).",
-        "        WaitSyncTask hil_sync_start, hil_egm_tasks;",
-        "        hil_egm_run;",
-        "        WaitSyncTask hil_sync_stop, hil_egm_tasks;",
-        f'        TPWrite "{name}: stream ended";',
-        "        ! EXIT ends the cycle in every run mode (continuous too): restart from main.",
-        "        EXIT;",
-        "    ENDPROC",
-        "",
-        "    PROC hil_egm_run()",
-        "        EGMReset hil_egm_id;",
-        "        EGMGetId hil_egm_id;",
+        *_run_and_exit(name, c.robot_task),
         f"        EGMSetupUC {c.track_unit}, hil_egm_id, hil_egm_config, hil_egm_device",
         f"            \\Joint \\CommTimeout:={_n(c.comm_timeout_s)};",
         f"        ! \\MaxSpeedDeviation: above the track speed the loop commands, "
