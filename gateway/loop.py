@@ -73,7 +73,7 @@ from hilmsg.bus import Bus, Latest, Poller
 from hilmsg.command import CommandKind, MissionCommand
 from hilmsg.errors import ConfigError
 from hilmsg.keys import Keys
-from hilmsg.loop import LOOP_STAGES, NO_STAGES, LoopState, LoopStatus, Stages
+from hilmsg.loop import HOLD_PERIOD_S, LOOP_STAGES, NO_STAGES, LoopState, LoopStatus, Stages
 from hilmsg.mission import MissionEvent, Phase
 from hilmsg.robot import RobotFeedback, RobotJointTarget, Verdict
 from hilmsg.sensors import AttitudeSample, BaroSample, GpsFix, ImuSample, LandingTargetFix
@@ -477,6 +477,10 @@ class CellLoop:
         self._period_ms = 1e3 / cfg.loop.rate_hz
         self._warmed: set[str] = set()  # flight kinds warmed up in this process
         self._state_count = 0
+        # Disarmed, holds go out every hold_every-th cycle (HOLD_PERIOD_S) and on a change.
+        self.hold_every = max(1, int(HOLD_PERIOD_S * cfg.loop.rate_hz + 1e-9))
+        self._hold_count = 0
+        self._hold_key: tuple[Mode, bool] | None = None
         self._state_phase: Phase | None = None
         self._longest_misses = 0  # since the last arm: the flight's longest run of misses
 
@@ -843,6 +847,7 @@ class CellLoop:
         else:
             self._hold_all(park=self.mode == Mode.ABORTED)
         if self.mode in (Mode.PREPARE, Mode.FLYING):
+            self._hold_key = None  # the first hold after this goes out at once
             self._check_overrun()
         self._publish_state(deadline_ns)
         self._end_cycle(timer() - t_start)
@@ -1065,6 +1070,14 @@ class CellLoop:
         self._lap_ns[6] += self.timer_ns() - t0
 
     def _hold_all(self, park: bool) -> None:
+        # Armed (an unreachable solve, the overrun abort), every cycle. Disarmed, the drivers
+        # take a hold as current for HOLD_TIMEOUT_S: one every HOLD_PERIOD_S keeps them
+        # holding as asked, and a change (an abort's park, a disarm) goes out at once.
+        key = (self.mode, park)
+        if not self.armed and key == self._hold_key and self._hold_count < self.hold_every - 1:
+            self._hold_count += 1
+            return
+        self._hold_key, self._hold_count = key, 0
         # Hold at the last commanded position (no jump back to the lagging measurement: the
         # driver brings the robot to rest itself); before any command, at the measured one.
         fb = self.robot_fb.message

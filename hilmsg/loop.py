@@ -15,6 +15,15 @@ from hilmsg.mission import Phase
 #   ik          the robot's inverse kinematics
 #   checks      the platform pose check, leg lengths, the tracking and abort checks
 #   publish     targets, state and status onto the bus
+# Disarmed, the loop holds both devices with a hold request at least every HOLD_PERIOD_S, and
+# at once on any change of mode; a driver takes a hold request as current for HOLD_TIMEOUT_S
+# and holds on its own after it. A hold moves nothing, so its freshness is the loop's
+# liveness, not a motion's: the drivers' short staleness limits are for the streamed targets.
+# (At 250 Hz a hold every cycle cost the disarmed cell about 0.1 core: four fifths of the
+# targets, their wake-ups in the drivers and their recording.)
+HOLD_PERIOD_S = 0.02
+HOLD_TIMEOUT_S = 0.25
+
 LOOP_STAGES = ("inputs", "estimation", "flight", "allocation", "ik", "checks", "publish")
 Stages = tuple[float, float, float, float, float, float, float]
 NO_STAGES: Stages = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)

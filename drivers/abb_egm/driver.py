@@ -75,6 +75,7 @@ from drivers.abb_egm.streamer import (
 from hilmsg.errors import ConfigError, DecodeError
 from hilmsg.health import DeviceHealth, HealthState
 from hilmsg.lifecycle import LifecycleState
+from hilmsg.loop import HOLD_TIMEOUT_S
 from hilmsg.robot import (
     MciState,
     MotorState,
@@ -168,6 +169,7 @@ class EgmDriverConfig:
         return StreamerConfig(
             cycle_s=self.cycle_s,
             stale_after_s=max(self.stale_after_s, self.cycle_s),
+            hold_stale_after_s=max(HOLD_TIMEOUT_S, self.stale_after_s, self.cycle_s),
             # A fresh target is advanced along its feed-forward for as long as it counts fresh.
             extrapolate_s=max(self.stale_after_s, self.cycle_s),
             ramp_s=self.ramp_s,
@@ -995,12 +997,16 @@ class EgmDriver:
             problems.append(f"{d_late} reply(ies) later than the deadline")
         if self._enabled and link.mci is not MciState.RUNNING:
             problems.append(f"active but the robot's motion is {link.mci.name}")
-        if self._enabled and self.streamer.phase is Phase.HOLD:
-            cmd = self._cmd
+        cmd = self._cmd
+        if (
+            self._enabled
+            and self.streamer.phase is Phase.HOLD
+            and not (cmd is not None and cmd.reason == "hold requested")  # as asked: fine
+        ):
             problems.append(f"holding: {cmd.reason if cmd else 'no command yet'}")
         elif self._enabled and self.streamer.phase is Phase.RAMP_OUT:
-            cmd = self._cmd
             problems.append(f"stopping: {cmd.reason if cmd else 'no command yet'}")
         if problems:
             return HealthState.DEGRADED, "; ".join(problems)
-        return HealthState.OK, f"session {link.session}, {self.streamer.phase.name.lower()}"
+        why = f" ({cmd.reason})" if cmd is not None and cmd.reason else ""
+        return HealthState.OK, f"session {link.session}, {self.streamer.phase.name.lower()}{why}"

@@ -73,6 +73,7 @@ from drivers.abb_egm.limits import (
 )
 from drivers.abb_egm.quat import quat_angle, quat_conj, quat_exp, quat_log, quat_mul
 from hilmsg.errors import ConfigError, LimitViolation, SafetyError
+from hilmsg.loop import HOLD_TIMEOUT_S
 
 Vector = tuple[float, ...]
 
@@ -129,6 +130,9 @@ class QuickPlan(NamedTuple):
 class StreamerConfig:
     cycle_s: float = 0.004  # the robot's nominal cycle (k × 4 ms)
     stale_after_s: float = 0.02  # no fresh target for this long → HOLD (5 cycles)
+    # A hold request stays the reason for holding this long (the disarmed loop sends one
+    # every HOLD_PERIOD_S); after it the driver holds on its own, as for a stale target.
+    hold_stale_after_s: float = HOLD_TIMEOUT_S
     ramp_s: float = 0.5
     speed_feedforward: bool = True
     guard_slack: float = 2.0
@@ -144,6 +148,8 @@ class StreamerConfig:
             raise ConfigError("stale_after_s must be at least one robot cycle")
         if self.ramp_s < 0 or self.guard_slack < 1:
             raise ConfigError("ramp_s >= 0 and guard_slack >= 1 required")
+        if self.hold_stale_after_s < self.stale_after_s:
+            raise ConfigError("hold_stale_after_s must be at least stale_after_s")
         if not 0.0 <= self.extrapolate_s <= self.stale_after_s:
             raise ConfigError("extrapolate_s must be within [0, stale_after_s]")
 
@@ -165,6 +171,7 @@ class _Streamer(ABC):
     def __init__(self, config: StreamerConfig) -> None:
         self.config = config
         self._stale_ns = int(config.stale_after_s * 1e9)
+        self._hold_stale_ns = int(config.hold_stale_after_s * 1e9)
         self.phase = Phase.HOLD
         self._hold: Vector | None = None
         self._epoch_ns = -(2**62)
@@ -414,10 +421,11 @@ class _Streamer(ABC):
             return f"refused: {refusal}"
         if cur is None:
             return "no target"
-        if now_ns - cur.rx_ns > self._stale_ns:
-            return "stale target"
+        age_ns = now_ns - cur.rx_ns
         if cur.hold:
-            return "hold requested"
+            return "hold requested" if age_ns <= self._hold_stale_ns else "stale target"
+        if age_ns > self._stale_ns:
+            return "stale target"
         return ""
 
     def _take(self, target: Setpoint | None) -> None:

@@ -92,6 +92,7 @@ from hilmsg.frames import Joints6
 from hilmsg.health import DeviceHealth, HealthState
 from hilmsg.keys import Keys
 from hilmsg.lifecycle import LifecycleState
+from hilmsg.loop import HOLD_TIMEOUT_S
 from hilmsg.stats import PeriodStats, SequenceTracker
 from hilmsg.stewart import (
     StewartCommand,
@@ -141,6 +142,9 @@ class DriverConfig:
     device: str = "stewart"  # health key hil/<cell>/health/<device>
     safety: SafetyParams = field(default_factory=SafetyParams)
     target_timeout_s: float = 0.05  # older targets are stale: stop and hold
+    # A HOLD or PARK request stays current this long (the disarmed loop sends one every
+    # HOLD_PERIOD_S: it moves nothing the driver must stop); after it, stale as above.
+    hold_timeout_s: float = HOLD_TIMEOUT_S
     max_extrapolation_s: float = 0.02  # targets are extrapolated with their speeds up to this
     feedback_timeout_s: float = 0.2
     engage_timeout_s: float = 0.3
@@ -167,6 +171,7 @@ class DriverConfig:
             problems.append(f"rate_hz {self.rate_hz} must be in 60..1000")
         for name in (
             "target_timeout_s",
+            "hold_timeout_s",
             "feedback_timeout_s",
             "engage_timeout_s",
             "following_error_max_m",
@@ -453,11 +458,16 @@ class StewartDriverCore:
             return None, _ZERO6, _ZERO6, "no target from the loop yet"
         msg, rx_ns, verdict, before = t
         age = (now_ns - rx_ns) * 1e-9
-        if age > self.cfg.target_timeout_s:
+        engage = msg.command == StewartCommand.ENGAGE
+        if age > (
+            self.cfg.target_timeout_s
+            if engage
+            else max(self.cfg.target_timeout_s, self.cfg.hold_timeout_s)
+        ):
             return None, _ZERO6, _ZERO6, f"targets stale ({age * 1e3:.0f} ms old)"
         if not verdict.ok:
             return None, _ZERO6, _ZERO6, f"target refused: {verdict.reason}"
-        if msg.command != StewartCommand.ENGAGE:
+        if not engage:
             return msg.command, _ZERO6, _ZERO6, f"loop asks {msg.command.name}"
         speeds = self._reference_speed(msg, before)
         h = min(max(age, 0.0), self.cfg.max_extrapolation_s)

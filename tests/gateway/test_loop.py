@@ -9,6 +9,7 @@ from bench._perfect_cell import PerfectCell
 from controller.scenario import BUILTIN
 from gateway.loop import Mode
 from hilmsg.command import CommandKind, MissionCommand
+from hilmsg.loop import HOLD_PERIOD_S, HOLD_TIMEOUT_S
 from hilmsg.mission import Phase
 from hilmsg.robot import Verdict
 from hilmsg.stewart import StewartCommand
@@ -76,6 +77,26 @@ def test_abort_holds_the_robot_and_parks_the_platform_and_is_idempotent():
     cell.command(CommandKind.RESET)
     cell.step(402)
     assert cell.loop.mode == Mode.IDLE
+
+
+def test_disarmed_holds_go_out_every_hold_period_and_at_once_on_a_change():
+    # HOLD_PERIOD_S (20 ms: every 5th cycle at 250 Hz), well inside the drivers' hold timeout
+    # (HOLD_TIMEOUT_S); an abort's park does not wait for the next one.
+    assert HOLD_TIMEOUT_S >= 5 * HOLD_PERIOD_S
+    cell = PerfectCell()
+    assert cell.loop.hold_every == 5
+    for slot in range(20):
+        cell.step(slot)
+    robot = [(t.stamp_ns - cell.targets[0].stamp_ns) // 4_000_000 for t in cell.targets]
+    legs = [(t.stamp_ns - cell.leg_targets[0].stamp_ns) // 4_000_000 for t in cell.leg_targets]
+    assert robot == legs == [0, 5, 10, 15]
+    assert all(t.hold for t in cell.targets)
+    assert {t.command for t in cell.leg_targets} == {StewartCommand.HOLD}
+    cell.command(CommandKind.ABORT)
+    cell.step(21)  # one cycle after the last hold: the park goes now
+    assert cell.loop.mode == Mode.ABORTED
+    assert cell.leg_targets[-1].command == StewartCommand.PARK
+    assert (cell.leg_targets[-1].stamp_ns - cell.leg_targets[-2].stamp_ns) // 4_000_000 == 6
 
 
 def test_arm_is_refused_without_feedback_and_names_why():

@@ -160,6 +160,25 @@ def test_loop_hold_request_and_unreachable_verdict():
     assert cmd.phase is Phase.HOLD and "unreachable" in cmd.reason and s.refused == 1
 
 
+def test_a_hold_request_stays_current_for_the_hold_timeout_not_the_staleness_limit():
+    # The disarmed loop sends a hold every HOLD_PERIOD_S (20 ms, five robot cycles): it stays
+    # the reason for holding for hold_stale_after_s, then the driver holds on its own.
+    s = streamer(hold_stale_after_s=0.1)
+    _cmds, t = run(s, [MEASURED] * 40)
+    hold = sp(MEASURED, t, 99, hold=True)
+    cmds = [s.step(t + k * CYCLE, MEASURED, hold, True) for k in range(40)]
+    assert all(c.phase in (Phase.RAMP_OUT, Phase.HOLD) for c in cmds)
+    reasons = [c.reason for c in cmds]
+    assert set(reasons[:25]) == {"hold requested"}  # 0..96 ms old: within 0.1 s
+    assert set(reasons[26:]) == {"stale target"}  # 104 ms and older
+    # A stream target is stale after stale_after_s, whatever the hold timeout.
+    s = streamer(hold_stale_after_s=0.1)
+    _cmds, t = run(s, [MEASURED] * 40)
+    assert s.why(t - CYCLE + 24 * MS) == "stale target"
+    with pytest.raises(ConfigError, match="hold_stale_after_s"):
+        StreamerConfig(stale_after_s=0.04, hold_stale_after_s=0.02)
+
+
 @pytest.mark.parametrize(
     ("bad", "why"),
     [

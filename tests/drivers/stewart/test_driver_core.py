@@ -89,6 +89,32 @@ def test_stale_targets_stop_and_hold_then_fresh_targets_ramp_back():
     assert cell.violations() == 0
 
 
+def test_a_hold_request_stays_current_for_the_hold_timeout_then_goes_stale():
+    # The disarmed loop sends a HOLD every HOLD_PERIOD_S; the driver takes one as current for
+    # hold_timeout_s (it moves nothing), where an ENGAGE target is stale after 50 ms.
+    cell = SimCell()
+    engaged(cell)
+    neutral = cell.neutral
+    sent = []
+
+    def once(_t):
+        if sent:
+            return None
+        sent.append(1)
+        return cell.target(neutral, command=C.HOLD)
+
+    cell.target_fn = once
+    cell.run(0.15)
+    assert cell.cfg.hold_timeout_s == pytest.approx(0.25)
+    assert cell.driver.mode == DriverMode.HOLDING
+    assert cell.driver.reason == "loop asks HOLD"
+    assert cell.driver.health(cell.t_ns).state == HealthState.OK
+    cell.run(0.15)
+    assert cell.driver.reason.startswith("targets stale")
+    assert cell.driver.mode == DriverMode.HOLDING
+    assert cell.violations() == 0
+
+
 def test_nan_and_out_of_stroke_targets_are_refused_with_reasons_and_held():
     cell = SimCell()
     engaged(cell)
