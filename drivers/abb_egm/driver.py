@@ -430,7 +430,13 @@ class EgmDriver:
         """The bound UDP address (the port the controller's UdpUc device must name)."""
         return self.endpoint.address
 
-    def submit(self, target: RobotJointTarget | RobotPoseTarget, rx_ns: int | None = None) -> None:
+    def submit(
+        self,
+        target: RobotJointTarget | RobotPoseTarget,
+        rx_ns: int | None = None,
+        *,
+        notify: bool = True,
+    ) -> None:
         """Offer the loop's newest target. Any thread; never blocks.
 
         ``rx_ns`` is its arrival time on the driver's clock (default: now). The
@@ -439,22 +445,26 @@ class EgmDriver:
         already queued (so no check ever runs on a thread of lower priority
         that could hold the interpreter while preempted, and none delays a
         reply); only the newest offer counts. A target of the other mode is
-        ignored.
+        ignored. ``notify=False``: the endpoint thread is woken by another session's
+        offer (a pair on one thread).
         """
-        self._offer((target, self.clock() if rx_ns is None else rx_ns))
+        self._offer((target, self.clock() if rx_ns is None else rx_ns), notify)
 
-    def submit_raw(self, _key: str, payload: bytes, rx_ns: int) -> None:
+    def submit_raw(self, _key: str, payload: bytes, rx_ns: int, *, notify: bool = True) -> None:
         """:meth:`submit` for an encoded target (``Bus.subscribe_raw``'s callback).
 
         Even the decoding happens on the endpoint thread: the bus's thread holds
         the interpreter for a store and a wake-up only.
         """
-        self._offer((payload, rx_ns))
+        self._offer((payload, rx_ns), notify)
 
-    def _offer(self, offer: tuple[RobotJointTarget | RobotPoseTarget | bytes, int]) -> None:
+    def _offer(
+        self, offer: tuple[RobotJointTarget | RobotPoseTarget | bytes, int], notify: bool = True
+    ) -> None:
         self._offered = offer
         if self.endpoint.running:
-            self.endpoint.notify()  # checked on the endpoint's (real-time) thread, at once
+            if notify:
+                self.endpoint.notify()  # checked on the endpoint's (real-time) thread, at once
         else:
             self._ingest()
 

@@ -151,6 +151,10 @@ class EgmEndpoint:
         self.stale_skipped = 0  # valid datagrams drained but superseded by a newer one
         self.rt_note = ""
         self.error: BaseException | None = None
+        # One thread for several sessions (a pair's): the host's thread serves its guests.
+        self._guests: list[EgmEndpoint] = []
+        self._host: EgmEndpoint | None = None
+        self._released = threading.Event()  # a guest's sockets are out of the host's poll
 
     # --- lifecycle ---------------------------------------------------------------------------
     def open(self) -> tuple[str, int]:
@@ -171,6 +175,23 @@ class EgmEndpoint:
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
         return self.address
+
+    def serve_with(self, guest: EgmEndpoint) -> None:
+        """Serve ``guest`` on this endpoint's thread (before either starts).
+
+        A pair's two sessions are answered by one thread: the controller sends both
+        datagrams in one servo tick, so one wake-up answers both, and one target wakes
+        it once, not twice (on this 2-core VM a sleeping thread's wake-up costs 20–70 µs
+        of CPU). Each keeps its own socket, seqno, handler and statistics; the thread
+        answers every queued datagram before it takes in new targets, as for one. Not with
+        spinning (``spin_s``): that waits for one session's datagram.
+        """
+        if self._thread is not None or guest._thread is not None:
+            raise ConfigError("serve_with() before either endpoint starts")
+        if self.spin_ns or guest.spin_ns or guest is self or guest._guests or self._host:
+            raise ConfigError("serve_with(): two distinct endpoints, neither spinning")
+        self._guests.append(guest)
+        guest._host = self
 
     def notify(self) -> None:
         """Wake the thread to run ``handler.wake()`` (any thread; never blocks)."""
@@ -197,18 +218,32 @@ class EgmEndpoint:
     def start(self) -> None:
         if self._sock is None:
             self.open()
+        if self._host is not None:  # served on the host's thread (started with it)
+            self._stop.clear()
+            return
         if self._thread is not None:
             return
         self._stop.clear()
+        for guest in self._guests:
+            if guest._sock is None:
+                guest.open()
+            guest._stop.clear()
+            guest._released.clear()
         self._thread = threading.Thread(target=self._run, name="egm-endpoint", daemon=True)
         self._thread.start()
 
     def stop(self, timeout_s: float = 2.0) -> None:
-        """Stop the thread and close the socket. Idempotent."""
+        """Stop the thread and close the socket. Idempotent. A guest is first taken out of
+        its host's poll (the host's thread lets go of its sockets), a host stops its guests."""
         self._stop.set()
         if self._wake_w >= 0:
             with contextlib.suppress(OSError):
                 os.write(self._wake_w, b"x")
+        host = self._host
+        if host is not None and host.running:
+            self._released.wait(timeout_s)
+        for guest in self._guests:
+            guest.stop(timeout_s)
         if self._thread is not None:
             self._thread.join(timeout_s)
             self._thread = None
@@ -223,6 +258,9 @@ class EgmEndpoint:
 
     @property
     def running(self) -> bool:
+        host = self._host
+        if host is not None:
+            return self._sock is not None and not self._stop.is_set() and host.running
         return self._thread is not None and self._thread.is_alive()
 
     # --- the thread --------------------------------------------------------------------------
@@ -238,6 +276,9 @@ class EgmEndpoint:
 
     def _run(self) -> None:
         self._set_priority()
+        if self._guests:
+            self._run_group()
+            return
         sock = self._sock
         assert sock is not None
         poller = select.poll()
@@ -270,6 +311,60 @@ class EgmEndpoint:
         except BaseException as exc:  # the thread must say why it died
             self.error = exc
             log.exception("EGM endpoint thread died")
+
+    def _run_group(self) -> None:
+        """The thread of a host and its guests: every queued datagram of each is answered
+        (in the order poll returns them), then new targets are taken in by each."""
+        members = [self, *self._guests]
+        poller = select.poll()
+        table: dict[int, tuple[EgmEndpoint, bool]] = {}
+        for ep in members:
+            sock = ep._sock
+            assert sock is not None
+            ep._more = select.poll()
+            ep._more.register(sock.fileno(), select.POLLIN)
+            for fd, is_sock in ((sock.fileno(), True), (ep._wake_r, False)):
+                poller.register(fd, select.POLLIN)
+                table[fd] = (ep, is_sock)
+        active = list(members)
+        try:
+            while not self._stop.is_set():
+                events = poller.poll(50)
+                served: list[EgmEndpoint] = []
+                woken = False
+                for fd, _ev in events:
+                    entry = table.get(fd)
+                    if entry is None:
+                        continue
+                    ep, is_sock = entry
+                    if is_sock:
+                        sock = ep._sock
+                        if sock is not None and not ep._stop.is_set():
+                            ep._serve(sock)
+                            served.append(ep)
+                    else:
+                        woken = True
+                for ep in list(active):
+                    if ep is not self and ep._stop.is_set():
+                        for fd in [f for f, (e, _s) in table.items() if e is ep]:
+                            poller.unregister(fd)
+                            del table[fd]
+                        active.remove(ep)
+                        ep._released.set()
+                        continue
+                    # A target offered to one session is offered to both (the pair): one
+                    # wake-up takes it in for each; a member with nothing new returns at once.
+                    if woken or ep._notified:
+                        ep._wake()
+                    if ep not in served:
+                        ep.handler.idle(ep.clock())
+        except BaseException as exc:  # the thread must say why it died
+            for ep in members:
+                ep.error = exc
+            log.exception("EGM endpoint thread died")
+        finally:
+            for ep in self._guests:
+                ep._released.set()
 
     def _spin(self, sock: socket.socket) -> bool:
         """Busy-wait around the next expected datagram (``spin_s`` either side of it).

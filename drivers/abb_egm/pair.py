@@ -4,8 +4,9 @@ A real IRC5 guides one mechanical unit per motion task (docs/egm/README.md, sect
 IRB 7600 on an IRBT 7004 track is two EGM sessions, each with its own UdpUc device, port,
 seqno and timing. The robot's session carries A1..A6 (``feedBack.joints``, degrees), the
 track's carries the track alone (``externalJoints[0]``, mm). :class:`EgmPair` answers both
-with two :class:`~drivers.abb_egm.driver.EgmDriver` s (each its own socket, endpoint thread,
-streamer and every check of one driver) and keeps them in lockstep:
+with two :class:`~drivers.abb_egm.driver.EgmDriver` s (each its own socket, streamer and
+every check of one driver; one endpoint thread answers both, ``EgmEndpoint.serve_with``) and
+keeps them in lockstep:
 
 * **one target, one stamp**: every target the loop sends goes to both sessions as the same
   message (the same ``stamp_ns`` and ``seq``); each streams its own axes of it, each
@@ -77,6 +78,11 @@ class EgmPair:
         self.track_config = track
         self.robot = EgmDriver(robot, on_feedback=on_feedback, feedback_inline=feedback_inline)
         self.track = EgmDriver(track)
+        # One thread answers both sessions (one wake-up for the two datagrams of a servo tick
+        # and one for each target), unless either spins for its datagrams.
+        self.one_thread = robot.spin_s == 0.0 and track.spin_s == 0.0
+        if self.one_thread:
+            self.robot.endpoint.serve_with(self.track.endpoint)
         # A partner is stalled once the other session has had a target's staleness worth
         # of datagrams (stale_after_s / cycle: 5 at 20 ms, 10 at 40 ms) since the partner's
         # last one. Counted in the other session's datagrams, not in time: a host stall that
@@ -174,12 +180,16 @@ class EgmPair:
     def submit(self, target: RobotJointTarget | RobotPoseTarget, rx_ns: int | None = None) -> None:
         """One target to both sessions: the same message, the same arrival time."""
         now = self.robot.clock() if rx_ns is None else rx_ns
-        self.robot.submit(target, now)
+        # On one thread, the track's offer wakes it for both (the robot's is in place first).
+        self.robot.submit(target, now, notify=not self._one_wake())
         self.track.submit(target, now)
 
     def submit_raw(self, key: str, payload: bytes, rx_ns: int) -> None:
-        self.robot.submit_raw(key, payload, rx_ns)
+        self.robot.submit_raw(key, payload, rx_ns, notify=not self._one_wake())
         self.track.submit_raw(key, payload, rx_ns)
+
+    def _one_wake(self) -> bool:
+        return self.one_thread and self.track.endpoint.running
 
     @property
     def feedback(self) -> RobotFeedback | None:

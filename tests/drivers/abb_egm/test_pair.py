@@ -9,6 +9,7 @@ controller's own audit of every command it received, never on a worst-case time.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -327,3 +328,45 @@ def test_stale_targets_stop_both_sessions_within_their_limits_and_both_ramp_back
             r.wait_streaming()
         finally:
             feeder.stop()
+
+
+def _endpoint_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name == "egm-endpoint" and t.is_alive()]
+
+
+def test_one_thread_answers_both_sessions_and_lets_go_of_both_on_close():
+    before = len(_endpoint_threads())
+    with pair_rig() as r:
+        assert r.pair.one_thread
+        assert len(_endpoint_threads()) == before + 1
+        feeder = Feeder(r.pair, sine_a1(amplitude=0.1, hz=0.5)).start()  # type: ignore[arg-type]
+        try:
+            r.wait_streaming()
+            tx = (r.pair.robot.endpoint.tx_count, r.pair.track.endpoint.tx_count)
+            wait_for(
+                lambda: (
+                    r.pair.robot.endpoint.tx_count > tx[0] + 100
+                    and r.pair.track.endpoint.tx_count > tx[1] + 100
+                ),
+                3.0,
+                "replies on both sessions",
+            )
+        finally:
+            feeder.stop()
+    wait_for(lambda: len(_endpoint_threads()) == before, 3.0, "the endpoint thread to end")
+    assert r.pair.robot.endpoint.address and not r.pair.track.endpoint.running
+
+
+def test_a_spinning_session_keeps_its_own_thread():
+    robot_cfg = replace(EgmDriverConfig(), port=0, has_track=False, spin_s=0.0005)
+    pair = EgmPair(robot_cfg, track_session_config(robot_cfg, 0))
+    assert not pair.one_thread
+    before = len(_endpoint_threads())
+    pair.configure()
+    try:
+        assert len(_endpoint_threads()) == before + 2
+    finally:
+        pair.close()
+    with pytest.raises(ConfigError, match="neither spinning"):
+        e = pair.robot.endpoint
+        e.serve_with(e)
