@@ -55,6 +55,7 @@ from gateway.service import (
     StatusOut,
     UnknownScenario,
 )
+from hilmsg.command import SEED_MAX
 from hilmsg.errors import ConfigError, NotReady
 
 log = logging.getLogger(__name__)
@@ -159,6 +160,13 @@ class SelectRequest(BaseModel):
     name: str = Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9._-]+$")
     overrides: dict[str, Any] = Field(
         default_factory=dict, description='field → value, e.g. {"duration_s": 25}'
+    )
+    seed: int = Field(
+        0,
+        ge=0,
+        le=SEED_MAX,
+        description="the realisation: sea, dispersions, the loop's sensor noise (as "
+        "`hilgw montecarlo --seed`); 0 is the scenario's nominal run",
     )
 
 
@@ -454,7 +462,7 @@ def create_app(
     )
     def select(body: SelectRequest, p: Operator) -> CommandResult:
         """Select a scenario with overrides (only while disarmed); the loop acknowledges it."""
-        return service.select_scenario(body.name, body.overrides, p.who)
+        return service.select_scenario(body.name, body.overrides, p.who, body.seed)
 
     @app.post(
         "/api/arm",

@@ -29,7 +29,6 @@ aborts; repeated missed deadlines abort. Inputs are latched from the bus
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import math
 import multiprocessing
@@ -70,7 +69,7 @@ from gateway.estimated_flight import EstimatedFlight
 from gateway.rt import CycleStats, Periodic, PhaseLock
 from gateway.sensor_mapping import OffsetHistory, SensorMapper
 from hilmsg.bus import Bus, Latest, Poller
-from hilmsg.command import CommandKind, MissionCommand
+from hilmsg.command import CommandKind, MissionCommand, parse_select_argument
 from hilmsg.errors import ConfigError
 from hilmsg.keys import Keys
 from hilmsg.loop import HOLD_PERIOD_S, LOOP_STAGES, NO_STAGES, LoopState, LoopStatus, Stages
@@ -113,12 +112,13 @@ class PreparedScenario:
     """A selected scenario with its nominal run and the verdict of the reachability check.
 
     ``spec`` is what the operator selected (with overrides); ``scenario`` its resolved
-    ideal-knowledge form (start, deck motion, wind) for seed 0.
+    ideal-knowledge form (start, deck motion, wind) for ``seed``.
     """
 
     spec: ScenarioSpec
     scenario: FlightScenario
     ideal: bool = False
+    seed: int = 0
     check_text: str = "checking"  # "" when reachable
     q_start: np.ndarray | None = None  # robot coordinates [track?, A1..A6] at t = 0
     lengths_start: np.ndarray | None = None
@@ -130,16 +130,17 @@ def nominal_poses(
     dt_s: float,
     spec: ScenarioSpec | None = None,
     phases: list[tuple[float, str]] | None = None,
+    seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(t, X_WB, X_WD) of the scenario flown on simulated time with ideal devices; with a
-    ``spec``, the whole loop on simulated sensors (what the estimated flight will fly), and
-    ``phases`` (if given) filled with its phases, (time entered, name)."""
+    ``spec``, the whole loop on simulated sensors realised with ``seed`` (what the estimated
+    flight will fly), and ``phases`` (if given) filled with its phases, (time entered, name)."""
     if spec is None:
         trace = simulate(scenario)
     else:
         from controller.flight_sim import fly
 
-        run = fly(spec, seed=0)
+        run = fly(spec, seed=seed)
         if run.trace is None:
             raise ConfigError(f"scenario {spec.name}: the nominal run recorded no trace")
         trace = run.trace
@@ -171,7 +172,7 @@ def _check_worker_init() -> None:
 
 
 def check_job(
-    cfg_json: str, scenario: FlightScenario, spec: ScenarioSpec | None = None
+    cfg_json: str, scenario: FlightScenario, spec: ScenarioSpec | None = None, seed: int = 0
 ) -> tuple[str, np.ndarray | None, np.ndarray | None]:
     """The reachability check of one scenario (run in a worker process, off the GIL of the
     loop): ("" or where and why it fails, robot start coordinates, platform start lengths)."""
@@ -181,7 +182,7 @@ def check_job(
     if geom is None:
         geom = _GEOMETRY_CACHE[cfg_json] = build_geometry(CellConfig.model_validate_json(cfg_json))
     phases: list[tuple[float, str]] = []
-    t, XB, XD = nominal_poses(scenario, 0.02, spec, phases)
+    t, XB, XD = nominal_poses(scenario, 0.02, spec, phases, seed)
     check = check_scenario(
         geom.mapping, geom.new_ik(), geom.platform, t, XB, XD, geom.allocation, strict=False
     )
@@ -523,16 +524,18 @@ class CellLoop:
         )
         self.phase = to
 
-    def select(self, name: str, overrides: dict[str, object] | None = None) -> None:
-        """Select a scenario; the reachability check runs in the background (in the check
-        process when there is one, so that it never takes the cycle's interpreter lock)."""
+    def select(self, name: str, overrides: dict[str, object] | None = None, seed: int = 0) -> None:
+        """Select a scenario, realised with ``seed`` (sea, dispersions, the loop's sensor
+        noise: as ``hilgw montecarlo --seed``); the reachability check runs in the
+        background (in the check process when there is one, so that it never takes the
+        cycle's interpreter lock)."""
         if self.armed:
             raise ConfigError("scenario selection refused: the cell is armed (abort or reset)")
         spec = self.scenarios(name)
         if overrides:
             spec = _with_overrides(spec, overrides)
         ideal = self.cfg.loop.ideal_sensors
-        prepared = PreparedScenario(spec, flight_scenario(spec), ideal)
+        prepared = PreparedScenario(spec, flight_scenario(spec, seed), ideal, seed=seed)
         self.prepared = prepared
         if self.check_pool is None:
             threading.Thread(
@@ -540,7 +543,11 @@ class CellLoop:
             ).start()
             return
         future = self.check_pool.submit(
-            check_job, self.cfg.model_dump_json(), prepared.scenario, None if ideal else spec
+            check_job,
+            self.cfg.model_dump_json(),
+            prepared.scenario,
+            None if ideal else spec,
+            seed,
         )
         future.add_done_callback(lambda f: self._checked(prepared, f))
 
@@ -569,6 +576,7 @@ class CellLoop:
                 self.cfg.model_dump_json(),
                 prepared.scenario,
                 None if prepared.ideal else prepared.spec,
+                prepared.seed,
             )
             prepared.q_start, prepared.lengths_start, prepared.check_text = q_start, lengths, text
             if not text:
@@ -590,6 +598,7 @@ class CellLoop:
             self.mapper,
             dt_world,
             substeps,
+            seed=prepared.seed,
             head_lag_s=self.cfg.loop.head_lag_s,
             clock_ns=self.timer_ns,
         )
@@ -665,10 +674,8 @@ class CellLoop:
         elif kind == CommandKind.RESET:
             self.reset()
         elif kind == CommandKind.SELECT_SCENARIO:
-            overrides = json.loads(cmd.argument) if cmd.argument.strip() else {}
-            if not isinstance(overrides, dict):
-                raise ConfigError("scenario overrides must be a JSON object")
-            self.select(cmd.scenario, overrides)
+            overrides, seed = parse_select_argument(cmd.argument)
+            self.select(cmd.scenario, overrides, seed)
         elif kind == CommandKind.ARM:
             self.arm()
         elif kind == CommandKind.SHUTDOWN:

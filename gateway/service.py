@@ -46,7 +46,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from gateway.catalog import ScenarioCatalog, ScenarioSummary
 from hilmsg.bus import Bus, Publisher
-from hilmsg.command import CommandKind, MissionCommand
+from hilmsg.command import CommandKind, MissionCommand, select_argument
 from hilmsg.errors import ConfigError, DecodeError, NotReady
 from hilmsg.health import DeviceHealth, HealthState
 from hilmsg.keys import Keys
@@ -150,6 +150,7 @@ class LoopOut(_Out):
 class SelectionOut(_Out):
     name: str
     overrides: dict[str, Any]
+    seed: int = 0
     seq: int
     by: str
     acknowledged: bool
@@ -229,6 +230,7 @@ class _Selection:
     seq: int
     by: str
     published_ns: int = 0
+    seed: int = 0
 
 
 @dataclass
@@ -418,7 +420,7 @@ class GatewayService:
                     seq=sel.seq,
                     kind=CommandKind.SELECT_SCENARIO,
                     scenario=sel.name,
-                    argument=json.dumps(sel.overrides),
+                    argument=select_argument(sel.overrides, sel.seed),
                     issued_by=sel.by,
                     reason="re-published: not yet acknowledged",
                 )
@@ -665,6 +667,7 @@ class GatewayService:
                 SelectionOut(
                     name=sel.name,
                     overrides=dict(sel.overrides),
+                    seed=sel.seed,
                     seq=sel.seq,
                     by=sel.by,
                     acknowledged=self._acknowledged(sel),
@@ -765,12 +768,14 @@ class GatewayService:
             return seq, ""
 
     def select_scenario(
-        self, name: str, overrides: Mapping[str, Any] | None, who: str
+        self, name: str, overrides: Mapping[str, Any] | None, who: str, seed: int = 0
     ) -> CommandResult:
-        """Select ``name`` with ``overrides`` (only while disarmed)."""
+        """Select ``name`` with ``overrides``, realised with ``seed`` (only while disarmed)."""
         who = clean_who(who)
         ov = dict(overrides or {})
         detail = f"{name} {json.dumps(ov, sort_keys=True)}" if ov else name
+        if seed:
+            detail += f" seed {seed}"
         if self.catalog.get(name) is None:
             self._record(who, "select_scenario", detail, "refused: unknown scenario")
             raise UnknownScenario(f"unknown scenario {name!r}")
@@ -792,7 +797,7 @@ class GatewayService:
             self._record(who, "select_scenario", detail, "refused: " + "; ".join(blockers))
             raise NotReady(blockers)
         seq, error = self._publish(
-            CommandKind.SELECT_SCENARIO, who, scenario=name, argument=json.dumps(ov)
+            CommandKind.SELECT_SCENARIO, who, scenario=name, argument=select_argument(ov, seed)
         )
         if seq is None:
             self._record(who, "select_scenario", detail, f"error: {error}")
@@ -806,7 +811,7 @@ class GatewayService:
             )
         with self._lock:
             self._selection = _Selection(
-                name=name, overrides=ov, seq=seq, by=who, published_ns=self._clock()
+                name=name, overrides=ov, seq=seq, by=who, published_ns=self._clock(), seed=seed
             )
         self._record(who, "select_scenario", detail, f"ok (command {seq})")
         return CommandResult(

@@ -35,6 +35,7 @@ from typing import Any
 from gateway.config import CELLS_DIR, CellConfig, load_cell
 from gateway.supervisor import ROLES, Supervisor
 from hilmsg.bus import ZenohBus
+from hilmsg.command import SEED_MAX
 from hilmsg.errors import ConfigError, HilError, NotReady
 from hilmsg.keys import Keys
 from hilmsg.mission import MissionEvent, Phase
@@ -52,6 +53,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--config", type=Path, default=None, help="cell file (default: emulated cell)")
     p.add_argument("--fly", metavar="SCENARIO", default=None, help="select, arm and fly it once")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="with --fly: the realisation (sea, dispersions, the loop's sensor noise; as "
+        "hilgw montecarlo --seed; default 0, the nominal run)",
+    )
     p.add_argument("--exit", action="store_true", help="with --fly: stop once it is over")
     p.add_argument("--timeout", type=float, default=300.0, help="with --fly: give up after N s")
     p.add_argument("--no-api", action="store_true", help="no REST API and dashboard")
@@ -167,6 +175,9 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     role = getattr(args, "role", "all")
+    if not 0 <= getattr(args, "seed", 0) <= SEED_MAX:
+        print(f"hilgw run: --seed must be in 0..{SEED_MAX}", file=sys.stderr)
+        return 2
     if role == "devices":
         if args.fly:
             print("hilgw run: --fly needs the gateway (--role all or gateway)", file=sys.stderr)
@@ -351,7 +362,9 @@ def fly(
     """Select, wait until ready, arm through the service, follow to the end, report."""
     deadline = time.monotonic() + args.timeout
     who = "hilgw run --fly"
-    print(f"hilgw run: selecting '{args.fly}' and waiting for the cell...", flush=True)
+    seed = getattr(args, "seed", 0)
+    seeded = f" (seed {seed})" if seed else ""
+    print(f"hilgw run: selecting '{args.fly}'{seeded} and waiting for the cell...", flush=True)
     selected = False
     shown: list[str] = []
     last_show = 0.0
@@ -361,7 +374,7 @@ def fly(
             return 1
         if not selected:
             try:
-                service.select_scenario(args.fly, {}, who)
+                service.select_scenario(args.fly, {}, who, seed)
                 selected = True
             except NotReady:
                 pass
@@ -414,6 +427,7 @@ def fly(
         print(f"hilgw run: report {r.report_md}", flush=True)
         summary = {
             "scenario": args.fly,
+            "seed": seed,
             "touchdown": flight.touchdown is not None,
             "touchdown_t_s": None if flight.touchdown is None else flight.touchdown.t_s,
             "final_phase": st.phase,

@@ -11,7 +11,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from gateway.api import Credentials, create_app, resolve_credentials
 from gateway.config import ApiSection
-from hilmsg.command import CommandKind
+from hilmsg.command import CommandKind, parse_select_argument
 from hilmsg.errors import ConfigError
 from hilmsg.loop import LoopState
 from tests.gateway.fake_cell import Cell, loop_state
@@ -93,6 +93,23 @@ def test_select_then_arm_with_operator_name(client, cell: Cell) -> None:
     assert client.get("/api/status").json()["armed"] is True
 
 
+def test_select_with_a_seed_reaches_the_loop_and_the_status(client, cell: Cell) -> None:
+    cell.bring_up()
+    r = client.post(
+        "/api/scenario",
+        json={"name": "paper-moving", "overrides": {"duration_s": 30}, "seed": 17},
+        headers=OP,
+    )
+    assert r.status_code == 200, r.text
+    cmd = cell.loop.commands[-1]
+    assert cmd.kind == CommandKind.SELECT_SCENARIO
+    assert parse_select_argument(cmd.argument) == ({"duration_s": 30}, 17)
+    sel = client.get("/api/status").json()["selection"]
+    assert sel["seed"] == 17 and sel["overrides"] == {"duration_s": 30}
+    audit = client.get("/api/audit", headers=OP).json()
+    assert "seed 17" in audit[-1]["detail"]
+
+
 def test_abort_with_either_token_is_idempotent_even_without_a_loop(client, cell: Cell) -> None:
     r1 = client.post("/api/abort", json={"reason": "red button"}, headers=AB)
     r2 = client.post("/api/abort", headers=OP)
@@ -124,6 +141,10 @@ def test_reset_clears_abort(client, cell: Cell) -> None:
         ({"name": "pa per"}, 422, "name: String should match pattern"),
         ({"name": "paper", "extra": 1}, 422, "extra: Extra inputs are not permitted"),
         ({"overrides": {}}, 422, "name: Field required"),
+        ({"name": "paper", "seed": -1}, 422, "seed: Input should be greater than or equal to 0"),
+        ({"name": "paper", "seed": 2**31}, 422, "seed: Input should be less than or equal to"),
+        ({"name": "paper", "seed": 1.5}, 422, "seed: Input should be a valid integer"),
+        ({"name": "paper", "overrides": {"seed": 3}}, 422, "'seed': no such field"),
         ([1, 2], 422, "invalid input"),
     ],
 )

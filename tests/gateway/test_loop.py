@@ -1,5 +1,6 @@
 """The loop's cycle on simulated time against perfect devices (no processes, no sockets)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -7,6 +8,8 @@ import pytest
 
 from bench._perfect_cell import PerfectCell
 from controller.scenario import BUILTIN
+from controller.scenario_spec import flight_scenario, load_scenario
+from gateway.estimated_flight import EstimatedFlight
 from gateway.loop import Mode
 from hilmsg.command import CommandKind, MissionCommand
 from hilmsg.loop import HOLD_PERIOD_S, HOLD_TIMEOUT_S
@@ -120,6 +123,24 @@ def test_unknown_scenario_and_bad_overrides_are_refused():
     cell.command(CommandKind.SELECT_SCENARIO, "paper", "[1]")
     cell.step(2)
     assert "JSON object" in cell.loop.last_refusal
+
+
+def test_a_selection_with_a_seed_is_realised_with_it_and_a_bad_seed_is_refused():
+    cell = PerfectCell()
+    cell.command(CommandKind.SELECT_SCENARIO, "calm", '{"seed": 3}')
+    cell.step(0)
+    prepared = cell.loop.prepared
+    assert prepared is not None and prepared.seed == 3
+    spec = load_scenario("calm")
+    assert prepared.scenario == flight_scenario(spec, 3)
+    assert prepared.scenario != flight_scenario(spec, 0)  # calm disperses its start per seed
+    on_sensors = dataclasses.replace(prepared, ideal=False)
+    flight = cell.loop.new_flight(on_sensors)
+    assert isinstance(flight, EstimatedFlight) and flight.real.seed == 3
+    cell.command(CommandKind.SELECT_SCENARIO, "calm", '{"seed": -2}')
+    cell.step(1)
+    assert "seed must be an integer" in cell.loop.last_refusal
+    assert cell.loop.prepared is prepared
 
 
 def test_skipped_slots_advance_the_trajectory_by_all_of_them():
