@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -176,7 +177,7 @@ class RunResult:
 
 
 @dataclass
-class _Err:
+class ErrorSums:
     """Running sums for RMSE."""
 
     sums: dict[str, float] = field(default_factory=dict)
@@ -189,6 +190,47 @@ class _Err:
         e = math.sqrt(e2)
         if e > self.maxima.get(key, 0.0):
             self.maxima[key] = e
+
+    def add_estimates(
+        self,
+        nav: Any,
+        de: Any,
+        phase: Phase,
+        p_WB: tuple[float, float, float],
+        v_WB: tuple[float, float, float],
+        q_WB: Any,
+        rel_true: tuple[float, float, float],
+    ) -> None:
+        """One sample of the estimators against the truth: the navigation filter's position,
+        velocity and attitude (``nav``, if any), the deck estimator's relative position
+        (``de``, while valid in TRACK, OBSERVE and APPROACH; also as dropout error while its
+        last fix is older than 0.2 s). The simulation and the cell's flight on the sensors
+        both measure their estimators with it."""
+        if nav is not None:
+            e_p = (
+                (nav.p_W[0] - p_WB[0]) ** 2
+                + (nav.p_W[1] - p_WB[1]) ** 2
+                + (nav.p_W[2] - p_WB[2]) ** 2
+            )
+            self.add("position_m", e_p)
+            self.add(
+                "velocity_mps",
+                (nav.v_W[0] - v_WB[0]) ** 2
+                + (nav.v_W[1] - v_WB[1]) ** 2
+                + (nav.v_W[2] - v_WB[2]) ** 2,
+            )
+            dq = rotvec_from_q(q_mul(q_conj(nav.q_WB), q_WB))
+            self.add(
+                "attitude_deg", math.degrees(math.sqrt(dq[0] ** 2 + dq[1] ** 2 + dq[2] ** 2)) ** 2
+            )
+        if de.valid and phase in (Phase.TRACK, Phase.OBSERVE, Phase.APPROACH):
+            eh = (de.relative[0] - rel_true[0]) ** 2 + (de.relative[1] - rel_true[1]) ** 2
+            ez = (de.relative[2] - rel_true[2]) ** 2
+            self.add("deck_relative_horizontal_m", eh)
+            self.add("deck_relative_vertical_m", ez)
+            if de.age_s > 0.2:
+                self.add("deck_relative_horizontal_dropout_m", eh)
+                self.add("deck_relative_vertical_dropout_m", ez)
 
     def result(self) -> dict[str, float]:
         out: dict[str, float] = {}
@@ -287,7 +329,7 @@ def fly(
 
     rows: list[tuple[float, ...]] = []
     extra: list[tuple[float, ...]] = []
-    err = _Err()
+    err = ErrorSums()
     phases: list[tuple[float, str]] = [(0.0, Phase.IDLE.name)]
     events: list[tuple[float, str, str, str]] = []
     touchdown: Touchdown | None = None
@@ -430,31 +472,8 @@ def fly(
         nav = out.nav
         de = out.deck
         heave_true = p_WD[2] - deck.p0[2]
-        if nav is not None and k % 5 == 0:
-            e_p = (
-                (nav.p_W[0] - p_WB[0]) ** 2
-                + (nav.p_W[1] - p_WB[1]) ** 2
-                + (nav.p_W[2] - p_WB[2]) ** 2
-            )
-            err.add("position_m", e_p)
-            err.add(
-                "velocity_mps",
-                (nav.v_W[0] - v_WB[0]) ** 2
-                + (nav.v_W[1] - v_WB[1]) ** 2
-                + (nav.v_W[2] - v_WB[2]) ** 2,
-            )
-            dq = rotvec_from_q(q_mul(q_conj(nav.q_WB), q_WB))
-            err.add(
-                "attitude_deg", math.degrees(math.sqrt(dq[0] ** 2 + dq[1] ** 2 + dq[2] ** 2)) ** 2
-            )
-        if k % 5 == 0 and de.valid and out.phase in (Phase.TRACK, Phase.OBSERVE, Phase.APPROACH):
-            eh = (de.relative[0] - rel_true[0]) ** 2 + (de.relative[1] - rel_true[1]) ** 2
-            ez = (de.relative[2] - rel_true[2]) ** 2
-            err.add("deck_relative_horizontal_m", eh)
-            err.add("deck_relative_vertical_m", ez)
-            if de.age_s > 0.2:
-                err.add("deck_relative_horizontal_dropout_m", eh)
-                err.add("deck_relative_vertical_dropout_m", ez)
+        if k % 5 == 0:
+            err.add_estimates(nav, de, out.phase, p_WB, v_WB, q_WB, rel_true)
         clearance = p_WB[2] - gear - p_WD[2]
         if record:
             ref = out.reference
@@ -551,7 +570,7 @@ def fly(
 
     sim_time = (k + 1) * dt
     mission = fc.mission
-    success, why = _verdict(spec, touchdown, outcome)
+    success, why = verdict(spec, touchdown, outcome)
     if not why:
         why = "landed"
     if mission is not None and mission.abort_reason and not success:
@@ -615,8 +634,25 @@ def _contact(
     x: np.ndarray, track: _DeckTable, i: int, gear: float, size: float, t: float, phase: Phase
 ) -> Touchdown | None:
     """Touchdown if the gear is at or below the deck's surface plane over the deck."""
-    p_D = track.p[i]
-    rpy = track.rpy[i]
+    return touchdown_on(
+        x, track.p[i], track.v[i], track.rpy[i], track.rate[i], gear, size, t, phase
+    )
+
+
+def touchdown_on(
+    x: np.ndarray,
+    p_D: Sequence[float],
+    v_D: Sequence[float],
+    rpy: Sequence[float],
+    rate: Sequence[float],
+    gear: float,
+    size: float,
+    t: float,
+    phase: Phase,
+) -> Touchdown | None:
+    """The touchdown of the vehicle state ``x`` on the deck at ``p_D`` (velocity ``v_D``,
+    attitude ``rpy``, its rates ``rate``), if the gear is at or below the deck's surface
+    plane over the pad; None otherwise. One definition for the simulation and the cell."""
     R_WD = mat_from_euler(rpy[0], rpy[1], rpy[2])
     n = (R_WD[2], R_WD[5], R_WD[8])
     dx, dy = float(x[0] - p_D[0]), float(x[1] - p_D[1])
@@ -626,8 +662,6 @@ def _contact(
     if max(abs(dx), abs(dy)) > size:
         return None
     # The deck's velocity at the contact point (heave + roll/pitch rates × lever arm, small).
-    v_D = track.v[i]
-    rate = track.rate[i]
     vz_point = float(v_D[2]) + float(rate[0]) * dy - float(rate[1]) * dx
     vz_rel = float(x[Idx.VZ]) - vz_point
     vh = math.hypot(float(x[Idx.VX]) - v_D[0], float(x[Idx.VY]) - v_D[1])
@@ -646,7 +680,8 @@ def _contact(
     )
 
 
-def _verdict(spec: ScenarioSpec, td: Touchdown | None, outcome: str) -> tuple[bool, str]:
+def verdict(spec: ScenarioSpec, td: Touchdown | None, outcome: str) -> tuple[bool, str]:
+    """(success, why not) of a run by the scenario's success criteria."""
     s = spec.success
     if td is None:
         return False, outcome or "no touchdown"

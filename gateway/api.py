@@ -51,6 +51,7 @@ from gateway.service import (
     AuditEntry,
     CommandResult,
     EventOut,
+    FlightResultOut,
     GatewayService,
     StatusOut,
     UnknownScenario,
@@ -439,6 +440,22 @@ def create_app(
     ) -> list[EventOut]:
         """Recent mission events (phase transitions with their reason)."""
         return service.events(since, limit)
+
+    @app.get(
+        "/api/results",
+        response_model=list[FlightResultOut],
+        tags=["status"],
+        responses={422: {"model": ErrorOut}},
+    )
+    def results(
+        since: Annotated[int, Query(ge=-1, le=2**62, description="results after this seq")] = -1,
+        limit: Annotated[int, Query(ge=1, le=100)] = 20,
+    ) -> list[FlightResultOut]:
+        """The flights on the head's sensors that ended (completed or aborted), newest last,
+        each in a simulated run's terms: touchdown error and speeds judged by the scenario's
+        criteria, phases, the mission's counters, the estimators' errors (``hilgw montecarlo``'s
+        rows; ``hilgw campaign`` reads them)."""
+        return service.results(since, limit)
 
     @app.get("/api/audit", response_model=list[AuditEntry], tags=["status"], responses=_ERRORS)
     def audit(_p: AnyToken, limit: Annotated[int, Query(ge=1, le=5000)] = 200) -> list[AuditEntry]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import socket
 import tomllib
 from pathlib import Path
+from typing import Any
 
 from gateway.config import CELLS_DIR
 
@@ -80,6 +81,11 @@ def _emulated_raw(
     for section, values in overrides.items():
         raw.setdefault(section, {}).update(values)
     return raw
+
+
+def write_cell_file(raw: dict[str, Any], path: Path) -> Path:
+    """A cell file from its parsed TOML (sections of keys; inline tables for dicts)."""
+    return _write(raw, path)
 
 
 def _write(raw: dict[str, dict[str, object]], path: Path) -> Path:

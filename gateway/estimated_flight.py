@@ -25,17 +25,23 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import replace
-from typing import TypeVar
+from dataclasses import asdict, replace
+from typing import Any, TypeVar
 
 import numpy as np
 
 from controller.flight_computer import FlightComputer
-from controller.flight_sim import flight_computer_config
+from controller.flight_sim import (
+    ErrorSums,
+    Touchdown,
+    flight_computer_config,
+    touchdown_on,
+    verdict,
+)
 from controller.params import PAPER_VEHICLE, WingParams
 from controller.scenario_spec import ScenarioSpec, realize
 from controller.sensor_models import Noise, deck_report_measure
-from controller.so3 import mat_from_euler
+from controller.so3 import q_from_euler
 from controller.vehicle import Idx, VehicleModel
 from gateway.sensor_mapping import NO_OFFSET, HeadOffset, SensorMapper
 from hilmsg.mission import DeckReport, MissionEvent, Phase
@@ -80,6 +86,12 @@ class EstimatedFlight:
         self.p_deck_est: Vec3 = (0.0, 0.0, 0.0)
         self.u: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self.touchdown_t: float | None = None
+        self.touchdown: Touchdown | None = None  # measured as the simulation measures it
+        self.phases: list[tuple[float, str]] = [(0.0, Phase.IDLE.name)]
+        self.events: list[tuple[float, str, str, str]] = []
+        self.err = ErrorSums()
+        self._steps = 0
+        self.t_end = 0.0  # scenario time reached
         self.hold_since: float | None = None
         self.contact = False
         self.done = ""
@@ -166,6 +178,22 @@ class EstimatedFlight:
             airframe,
             dt_s=dt,
         )
+        for ev in out.events:  # stamped on the gateway's clock: kept in scenario time
+            self.events.append((t, ev.from_phase.name, ev.to_phase.name, ev.reason))
+            if ev.to_phase is not ev.from_phase:
+                self.phases.append((t, ev.to_phase.name))
+        if self._steps % 5 == 0:  # every 5th step (50 Hz), as the simulation samples them
+            d = self.deck.state(t)
+            self.err.add_estimates(
+                out.nav,
+                out.deck,
+                out.phase,
+                (float(x[0]), float(x[1]), float(x[2])),
+                (float(x[3]), float(x[4]), float(x[5])),
+                q_from_euler(float(x[Idx.PHI]), float(x[Idx.THETA]), float(x[Idx.PSI])),
+                (d.p[0] - float(x[0]), d.p[1] - float(x[1]), d.p[2] - float(x[2])),
+            )
+        self._steps += 1
         self.phase = out.phase
         self.u = out.u
         self.p_ref = out.reference.p
@@ -180,9 +208,24 @@ class EstimatedFlight:
             self.wind[:] = wind.at(t)
         self.model.advance_in_place(self.x, self.w_cmd, self.wind, self.h, self.substeps * steps)
         t_next = t + dt
-        if not self.contact and self._touching(t_next):
-            self.contact = True
-            self.touchdown_t = t_next
+        self.t_end = t_next
+        if not self.contact:
+            d = self.deck.state(t_next)
+            td = touchdown_on(
+                self.x,
+                d.p,
+                d.v,
+                d.rpy,
+                d.rpy_rate,
+                self.spec.mission.gear_height_m,
+                self.spec.deck.size_m,
+                t_next,
+                self.phase,
+            )
+            if td is not None:
+                self.contact = True
+                self.touchdown_t = t_next
+                self.touchdown = td
         if self.touchdown_t is not None and t_next >= self.touchdown_t + self.spec.follow_s:
             self.done = f"followed the deck for {self.spec.follow_s:.0f} s after touchdown"
         if self.phase == Phase.HOLD:
@@ -201,17 +244,35 @@ class EstimatedFlight:
             self.flight_ns = clock() - t0 - est
         return list(out.events)
 
-    def _touching(self, t: float) -> bool:
-        """The gear at or below the deck's surface plane, over the pad."""
-        d = self.deck.state(t)
-        R_WD = mat_from_euler(d.rpy[0], d.rpy[1], d.rpy[2])
-        n = (R_WD[2], R_WD[5], R_WD[8])
-        x = self.x
-        dx, dy = float(x[0] - d.p[0]), float(x[1] - d.p[1])
-        z_surface = float(d.p[2]) - (n[0] * dx + n[1] * dy) / n[2]
-        if float(x[Idx.PZ]) - self.spec.mission.gear_height_m > z_surface:
-            return False
-        return max(abs(dx), abs(dy)) <= self.spec.deck.size_m
+    def result(self, seed: int) -> dict[str, Any]:
+        """This flight in the terms of a simulated run (``controller.flight_sim.RunResult``
+        ``.as_dict()``, the rows of ``hilgw montecarlo``): touchdown measured and judged as
+        the simulation does, the mission's counters, the estimators against the model's
+        truth. ``seed`` is the selection's."""
+        td = self.touchdown
+        outcome = self.done if td is None else ""
+        success, why = verdict(self.spec, td, outcome)
+        why = why or "landed"
+        mission = self.fc.mission
+        if mission is not None and mission.abort_reason and not success:
+            why = f"{why} (abort: {mission.abort_reason})"
+        est = self.err.result()
+        return {
+            "scenario": self.spec.name,
+            "seed": seed,
+            "success": success,
+            "outcome": why,
+            "touchdown": None if td is None else asdict(td),
+            "time_to_land_s": td.t_s if td else None,
+            "missed_approaches": mission.missed_approaches if mission else 0,
+            "marker_losses": mission.marker_losses if mission else 0,
+            "searches": mission.searches if mission else 0,
+            "final_phase": self.phase.name,
+            "phases": list(self.phases),
+            "events": list(self.events),
+            "estimator": est,
+            "sim_time_s": self.t_end,
+        }
 
 
 _S = TypeVar("_S", ImuSample, GpsFix, BaroSample, AttitudeSample, LandingTargetFix)

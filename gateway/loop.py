@@ -29,6 +29,7 @@ aborts; repeated missed deadlines abort. Inputs are latched from the bus
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import math
 import multiprocessing
@@ -73,7 +74,7 @@ from hilmsg.command import CommandKind, MissionCommand, parse_select_argument
 from hilmsg.errors import ConfigError
 from hilmsg.keys import Keys
 from hilmsg.loop import HOLD_PERIOD_S, LOOP_STAGES, NO_STAGES, LoopState, LoopStatus, Stages
-from hilmsg.mission import MissionEvent, Phase
+from hilmsg.mission import FlightResult, MissionEvent, Phase
 from hilmsg.robot import RobotFeedback, RobotJointTarget, Verdict
 from hilmsg.sensors import AttitudeSample, BaroSample, GpsFix, ImuSample, LandingTargetFix
 from hilmsg.stewart import StewartCommand, StewartFeedback, StewartLegTarget
@@ -464,6 +465,7 @@ class CellLoop:
         self._state_pub = bus.publisher(k.loop_state, LoopState)
         self._status_pub = bus.publisher(k.loop_status, LoopStatus)
         self._event_pub = bus.publisher(k.mission_events, MissionEvent)
+        self._result_pub = bus.publisher(k.mission_result, FlightResult)
         self.stats = CycleStats(rate_hz=cfg.loop.rate_hz)
         # Per-stage timing (LOOP_STAGES): this cycle's laps, the previous cycle's (published
         # in LoopState), and their sums and maxima since the last status.
@@ -497,7 +499,7 @@ class CellLoop:
         self.last_refusal = ""
         self.robot_verdict = Verdict.REACHABLE
         self.stewart_verdict = Verdict.REACHABLE
-        self._seq = {"robot": 0, "stewart": 0, "state": 0, "status": 0, "event": 0}
+        self._seq = {"robot": 0, "stewart": 0, "state": 0, "status": 0, "event": 0, "result": 0}
         self._last_status_ns = 0
         self._prev_lengths: np.ndarray | None = None
         self._hold_q: tuple[np.ndarray, float] | None = None
@@ -731,10 +733,37 @@ class CellLoop:
         """Always accepted; idempotent. The robot holds, the platform parks."""
         if self.mode == Mode.ABORTED:
             return
+        flying = self.mode == Mode.FLYING
         self.mode = Mode.ABORTED
         self.armed = False
         self.detail = reason
         self.event(Phase.ABORT, reason)
+        if flying:
+            self._publish_result(aborted=reason)
+
+    def _publish_result(self, aborted: str = "") -> None:
+        """The flight on the sensors that just ended, in the simulation's terms (once; the
+        flight is over, so its cost falls on a disarmed cycle)."""
+        flight, prepared = self.flight, self.prepared
+        if not isinstance(flight, EstimatedFlight) or prepared is None:
+            return
+        res = flight.result(prepared.seed)
+        if aborted:
+            res["success"] = False
+            res["outcome"] = f"abort: {aborted}"
+        try:
+            self._result_pub.put(
+                FlightResult(
+                    self.clock_ns(),
+                    self._next("result"),
+                    prepared.spec.name,
+                    prepared.seed,
+                    bool(res["success"]),
+                    json.dumps(res, default=float),
+                )
+            )
+        except Exception:  # the result is a report: it never stops the loop
+            log.exception("publishing the flight result failed")
 
     def reset(self) -> None:
         if self.mode in (Mode.PREPARE, Mode.FLYING):
@@ -1018,6 +1047,7 @@ class CellLoop:
             self.armed = False
             self.detail = f"'{sc.scenario.name}' complete: {flight.done}"
             self.event(Phase.HOLD, f"scenario complete after {self.t_s:.1f} s: {flight.done}")
+            self._publish_result()
         elif not isinstance(flight, EstimatedFlight) and self.t_s >= sc.scenario.duration_s:
             self.mode = Mode.DONE
             self.armed = False

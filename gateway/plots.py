@@ -354,3 +354,70 @@ def mc_timelines(name: str, runs: list[dict[str, Any]], path: Path, max_runs: in
     ax.set_title(f"Phase timelines — '{name}' (first {len(shown)} runs)", pad=28)
     ax.invert_yaxis()
     return _save(fig, path)
+
+
+def campaign_figures(
+    name: str,
+    cell_runs: list[dict[str, Any]],
+    sim_runs: list[dict[str, Any]] | None,
+    folder: Path,
+) -> list[Path]:
+    """The campaign's figures: each seed's touchdown on the cell beside the simulation's."""
+    folder.mkdir(parents=True, exist_ok=True)
+    return [campaign_touchdowns(name, cell_runs, sim_runs, folder / "cell_vs_sim.png")]
+
+
+def campaign_touchdowns(
+    name: str,
+    cell_runs: list[dict[str, Any]],
+    sim_runs: list[dict[str, Any]] | None,
+    path: Path,
+) -> Path:
+    """Left: touchdown points on the pad (cell and simulation, a line per seed). Right: the
+    touchdown error per seed, cell against simulation (on the diagonal: the same)."""
+    sim = {r["seed"]: r for r in sim_runs or []}
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 5))
+    for r in cell_runs:
+        td, s = r.get("touchdown"), sim.get(r["seed"], {}).get("touchdown")
+        if td is not None:
+            ax.scatter(100 * td["dx_m"], 100 * td["dy_m"], color=_COLOURS["actual"], s=22)
+        if s is not None:
+            ax.scatter(100 * s["dx_m"], 100 * s["dy_m"], color=_COLOURS["ref"], marker="x", s=22)
+        if td is not None and s is not None:
+            ax.plot(
+                [100 * td["dx_m"], 100 * s["dx_m"]],
+                [100 * td["dy_m"], 100 * s["dy_m"]],
+                color="0.7",
+                lw=0.8,
+            )
+    ax.scatter([], [], color=_COLOURS["actual"], label="cell")
+    ax.scatter([], [], color=_COLOURS["ref"], marker="x", label="simulation")
+    ax.axhline(0, color="0.85", lw=0.8)
+    ax.axvline(0, color="0.85", lw=0.8)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x from the pad centre [cm]")
+    ax.set_ylabel("y from the pad centre [cm]")
+    ax.set_title(f"{name}: touchdown points")
+    ax.legend(loc="best", fontsize=8)
+    pairs = [
+        (
+            100 * r["touchdown"]["horizontal_error_m"],
+            100 * sim[r["seed"]]["touchdown"]["horizontal_error_m"],
+        )
+        for r in cell_runs
+        if r.get("touchdown") and sim.get(r["seed"], {}).get("touchdown")
+    ]
+    if pairs:
+        c, s_ = np.array(pairs).T
+        bx.scatter(s_, c, color=_COLOURS["actual"], s=22)
+        top = float(max(c.max(), s_.max())) * 1.1 + 0.5
+        bx.plot([0, top], [0, top], "--", color="0.6", lw=1, label="cell = simulation")
+        bx.set_xlim(0, top)
+        bx.set_ylim(0, top)
+        bx.legend(loc="upper left", fontsize=8)
+    else:
+        bx.text(0.5, 0.5, "no seed touched down in both", ha="center", transform=bx.transAxes)
+    bx.set_xlabel("touchdown error in simulation [cm]")
+    bx.set_ylabel("touchdown error on the cell [cm]")
+    bx.set_title("the same seed, cell against simulation")
+    return _save(fig, path)

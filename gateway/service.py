@@ -51,7 +51,7 @@ from hilmsg.errors import ConfigError, DecodeError, NotReady
 from hilmsg.health import DeviceHealth, HealthState
 from hilmsg.keys import Keys
 from hilmsg.loop import LoopState, LoopStatus
-from hilmsg.mission import MissionEvent, Phase
+from hilmsg.mission import FlightResult, MissionEvent, Phase
 
 log = logging.getLogger(__name__)
 
@@ -196,6 +196,15 @@ class EventOut(_Out):
     at_unix: float
 
 
+class FlightResultOut(_Out):
+    seq: int
+    scenario: str
+    seed: int
+    success: bool
+    at_unix: float
+    result: dict[str, Any]  # a simulated run's terms: controller.flight_sim.RunResult
+
+
 class AuditEntry(_Out):
     seq: int
     at_unix: float
@@ -295,6 +304,7 @@ class GatewayService:
         self._health: dict[str, tuple[DeviceHealth, int]] = {}
         self._status: tuple[LoopStatus, int] | None = None
         self._events: deque[tuple[MissionEvent, float]] = deque(maxlen=history)
+        self._results: deque[tuple[FlightResult, float]] = deque(maxlen=100)
         self._telemetry: deque[tuple[int, dict[str, Any]]] = deque(maxlen=telemetry_history)
         self._tele_index = 0
         self._last_tele_ns = -(1 << 62)
@@ -332,6 +342,7 @@ class GatewayService:
         self._bus.subscribe(k.health_all, DeviceHealth, self._on_health)
         self._bus.subscribe(k.loop_status, LoopStatus, self._on_status)
         self._bus.subscribe(k.mission_events, MissionEvent, self._on_event)
+        self._bus.subscribe(k.mission_result, FlightResult, self._on_result)
         # Raw: a LoopState is decoded only when the telemetry takes one (every 10th at 250 Hz).
         self._bus.subscribe_raw(k.loop_state, self._on_state_raw)
         if self._alive_name:
@@ -432,6 +443,32 @@ class GatewayService:
     def _on_event(self, msg: MissionEvent, _rx_ns: int) -> None:
         with self._lock:
             self._events.append((msg, self._wall()))
+
+    def _on_result(self, msg: FlightResult, _rx_ns: int) -> None:
+        with self._lock:
+            self._results.append((msg, self._wall()))
+
+    def results(self, since_seq: int = -1, limit: int = 20) -> list[FlightResultOut]:
+        """The flights on the sensors that ended, newest last (the last 100 kept)."""
+        with self._lock:
+            items = [(r, at) for r, at in self._results if r.seq > since_seq]
+        out = []
+        for r, at in items[-limit:]:
+            try:
+                result = json.loads(r.result_json)
+            except ValueError:
+                result = {"error": "undecodable result"}
+            out.append(
+                FlightResultOut(
+                    seq=r.seq,
+                    scenario=r.scenario,
+                    seed=r.seed,
+                    success=r.success,
+                    at_unix=at,
+                    result=result if isinstance(result, dict) else {"value": result},
+                )
+            )
+        return out
 
     def _on_state_raw(self, _key: str, payload: bytes, rx_ns: int) -> None:
         # The decimation decides before the decoding: the others are not even decoded.

@@ -61,6 +61,10 @@ class Keys:
         return self.key("mission", "events")
 
     @property
+    def mission_result(self) -> str:
+        return self.key("mission", "result")
+
+    @property
     def mission_command(self) -> str:
         return self.key("mission", "command")
 

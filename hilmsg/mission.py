@@ -35,6 +35,22 @@ class MissionEvent(Message):
 
 
 @dataclass(frozen=True, slots=True)
+class FlightResult(Message):
+    """The outcome of one flight on the sensors, in the terms of a simulated run: the JSON
+    of ``controller.flight_sim.RunResult.as_dict()`` (touchdown measured and judged as the
+    simulation does, the mission's counters, the estimators against the model's truth),
+    published once as the flight ends (completed or aborted)."""
+
+    TYPE_ID = 0x0405
+    stamp_ns: int
+    seq: int
+    scenario: str
+    seed: int
+    success: bool
+    result_json: str
+
+
+@dataclass(frozen=True, slots=True)
 class DeckReport(Message):
     """A coarse report of where the deck is (a ship's own GPS/AIS, or a surveyed pad).
 

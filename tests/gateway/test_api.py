@@ -3,6 +3,7 @@ abort with either token and idempotent, invalid input → 4xx, metrics, no secre
 
 from __future__ import annotations
 
+import json
 import logging
 
 import pytest
@@ -14,6 +15,7 @@ from gateway.config import ApiSection
 from hilmsg.command import CommandKind, parse_select_argument
 from hilmsg.errors import ConfigError
 from hilmsg.loop import LoopState
+from hilmsg.mission import FlightResult
 from tests.gateway.fake_cell import Cell, loop_state
 
 TOKEN = "operator-token-0123456789"
@@ -108,6 +110,19 @@ def test_select_with_a_seed_reaches_the_loop_and_the_status(client, cell: Cell) 
     assert sel["seed"] == 17 and sel["overrides"] == {"duration_s": 30}
     audit = client.get("/api/audit", headers=OP).json()
     assert "seed 17" in audit[-1]["detail"]
+
+
+def test_flight_results_are_served_newest_last_and_after_a_seq(client, cell: Cell) -> None:
+    assert client.get("/api/results").json() == []
+    pub = cell.loop_bus.publisher(cell.keys.mission_result, FlightResult)
+    for seq, seed in ((1, 4), (2, 5)):
+        body = {"seed": seed, "success": seed == 5, "touchdown": None, "outcome": "x"}
+        pub.put(FlightResult(0, seq, "calm", seed, seed == 5, json.dumps(body)))
+    got = client.get("/api/results").json()
+    assert [(r["seq"], r["seed"], r["success"]) for r in got] == [(1, 4, False), (2, 5, True)]
+    assert got[1]["result"] == {"seed": 5, "success": True, "touchdown": None, "outcome": "x"}
+    assert [r["seq"] for r in client.get("/api/results?since=1").json()] == [2]
+    assert client.get("/api/results?limit=0").status_code == 422
 
 
 def test_abort_with_either_token_is_idempotent_even_without_a_loop(client, cell: Cell) -> None:
