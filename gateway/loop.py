@@ -478,7 +478,7 @@ class CellLoop:
         self._stage_cycles = 0
         self._compute_max_ns = 0
         self._period_ms = 1e3 / cfg.loop.rate_hz
-        self._warmed: set[str] = set()  # flight kinds warmed up in this process
+        self._warmed: set[str] = set()  # "kind:scenario" warmed up in this process
         self._state_count = 0
         # Disarmed, holds go out every hold_every-th cycle (HOLD_PERIOD_S) and on a change.
         self.hold_every = max(1, int(HOLD_PERIOD_S * cfg.loop.rate_hz + 1e-9))
@@ -620,7 +620,11 @@ class CellLoop:
         """
         t0 = time.perf_counter()
         kind = "ideal" if prepared.ideal else "sensors"
-        if kind not in self._warmed:
+        # Per scenario: a scenario's own paths (a drifting deck's estimator, its allocation)
+        # are not another's. Warmed for `paper` only, the first `paper-moving` flight of a
+        # campaign stalled the cycle for 1 s 0.1 s into SEARCH and aborted (overrun).
+        key = f"{kind}:{prepared.spec.name}"
+        if key not in self._warmed:
             if prepared.ideal:
                 flight = self.new_flight(prepared)
                 assert isinstance(flight, IdealFlight)
@@ -651,7 +655,7 @@ class CellLoop:
             self._platform_fast.warm_up()
             self._platform_lengths(Xp)
             MissionEvent(0, 0, 0.0, Phase.IDLE, Phase.PREPARE, "warm-up").encode()
-            self._warmed.add(kind)
+            self._warmed.add(key)
         log.info(
             "warm-up for '%s' (%s): %.2f s", prepared.scenario.name, kind, time.perf_counter() - t0
         )

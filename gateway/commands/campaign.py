@@ -321,9 +321,26 @@ def _fly_one(
             flight["result"] = res[-1]["result"]
             break
         time.sleep(0.25)
-    else:
-        flight["refused"] = "the loop published no result for the flight"
     flight["events"] = api.get("/api/events", params={"since": last_event}).json()
+    if "result" not in flight:
+        # No flight on the sensors began (an abort before it, in PREPARE): a failed run.
+        aborts = [e["reason"] for e in flight["events"] if e["to_phase"] == "ABORT"]
+        flight["result"] = {
+            "scenario": scenario,
+            "seed": seed,
+            "success": False,
+            "outcome": f"abort: {aborts[0]}" if aborts else "no result from the loop",
+            "touchdown": None,
+            "time_to_land_s": None,
+            "missed_approaches": 0,
+            "marker_losses": 0,
+            "searches": 0,
+            "final_phase": phase,
+            "phases": [],
+            "events": [],
+            "estimator": {},
+            "sim_time_s": 0.0,
+        }
     flight.update(_report_figures(flight.get("folder")))
     return flight
 

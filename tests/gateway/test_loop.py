@@ -143,6 +143,15 @@ def test_a_selection_with_a_seed_is_realised_with_it_and_a_bad_seed_is_refused()
     assert cell.loop.prepared is prepared
 
 
+def test_each_scenario_is_warmed_up_before_its_first_flight():
+    # A scenario's own paths are not another's: warmed for `paper` only, the first
+    # `paper-moving` flight of a campaign stalled its cycle for 1 s and aborted.
+    cell = PerfectCell()
+    assert cell.select("paper") == ""
+    assert cell.select("paper-moving") == ""
+    assert {"ideal:paper", "ideal:paper-moving"} <= cell.loop._warmed
+
+
 def test_skipped_slots_advance_the_trajectory_by_all_of_them():
     cell = PerfectCell()
     assert cell.select("paper") == ""
