@@ -563,9 +563,11 @@ class CellLoop:
     def _finish_check(self, prepared: PreparedScenario, future: Future[Any]) -> None:
         try:
             text, q_start, lengths = future.result()
-            prepared.q_start, prepared.lengths_start, prepared.check_text = q_start, lengths, text
+            prepared.q_start, prepared.lengths_start = q_start, lengths
             if not text:
                 self.warm_up(prepared)
+            # Passed only once warmed: the status says ready only when an arm is taken.
+            prepared.check_text = text
         except Exception as exc:  # a check that crashes is a failed check, said why
             log.exception("scenario check failed")
             prepared.check_text = f"reachability check failed: {exc}"
@@ -580,9 +582,10 @@ class CellLoop:
                 None if prepared.ideal else prepared.spec,
                 prepared.seed,
             )
-            prepared.q_start, prepared.lengths_start, prepared.check_text = q_start, lengths, text
+            prepared.q_start, prepared.lengths_start = q_start, lengths
             if not text:
                 self.warm_up(prepared)
+            prepared.check_text = text
         except Exception as exc:  # a check that crashes is a failed check, said why
             log.exception("scenario check failed")
             prepared.check_text = f"reachability check failed: {exc}"

@@ -259,11 +259,20 @@ def _fly_one(
     deadline = time.monotonic() + timeout_s
     flight: dict[str, Any] = {"seed": seed, "scenario": scenario}
 
+    waiting: list[str] = []  # what the cell said it waits for, last
+
     def alive() -> None:
         if proc is not None and proc.poll() is not None:
             raise CampaignError(f"hilgw run exited with {proc.returncode} (see run.log)")
         if time.monotonic() > deadline:
-            raise CampaignError(f"seed {seed}: no end of the flight within {timeout_s:.0f} s")
+            why = f" (waiting: {'; '.join(waiting)})" if waiting else ""
+            raise CampaignError(f"seed {seed}: no end of the flight within {timeout_s:.0f} s{why}")
+
+    def show_unmet(st: dict[str, Any]) -> None:
+        unmet = list(st.get("unmet") or [])
+        if unmet and unmet != waiting:
+            _say(f"  waiting: {'; '.join(unmet)}")
+        waiting[:] = unmet
 
     results = api.get("/api/results", params={"limit": 1}).json()
     last_result = results[-1]["seq"] if results else -1
@@ -296,15 +305,27 @@ def _fly_one(
             return flight
         if st["ready"] and sel.get("acknowledged") and sel.get("seed") == seed:
             break
+        show_unmet(st)
         time.sleep(0.5)
     r = _post(api, "/api/arm", auth)
     if r.status_code != 200:
         flight["refused"] = f"arm refused: {r.json().get('detail')}"
         return flight
+    arm_seq = int(r.json().get("seq") or 0)
     phase, armed_seen = "", False
     while True:
         alive()
         st = api.get("/api/status").json()
+        loop = st.get("loop") or {}
+        if (
+            not armed_seen
+            and not st["armed"]
+            and loop.get("command_seq", 0) >= arm_seq
+            and "arm refused" in loop.get("last_refusal", "")
+            and st["phase"] == "IDLE"
+        ):  # the gateway took the arm, the loop refused it: say why, go on
+            flight["refused"] = loop["last_refusal"]
+            return flight
         if st.get("recording"):
             flight["folder"] = st["recording"]
         if st["phase"] != phase:
