@@ -232,6 +232,13 @@ def clean_who(who: str) -> str:
     return text[:80] or "anonymous"
 
 
+def _check_reason(name: str, check: str) -> str:
+    """The unmet precondition of a scenario's check: still running, or failed and why."""
+    if check == "checking":
+        return f"scenario {name} is being checked (its reachability, then its warm-up)"
+    return f"scenario {name} fails its check: {check}"
+
+
 @dataclass
 class _Selection:
     name: str
@@ -673,7 +680,7 @@ class GatewayService:
             if st is None or not st.scenario:
                 reasons.append("no scenario selected")
             elif st.scenario_check:
-                reasons.append(f"scenario {st.scenario} fails its check: {st.scenario_check}")
+                reasons.append(_check_reason(st.scenario, st.scenario_check))
         elif st is not None:
             if st.command_seq < sel.seq:
                 reasons.append(
@@ -685,7 +692,7 @@ class GatewayService:
                 shown = st.scenario or "none"
                 reasons.append(f"the loop refused scenario {sel.name} (it has {shown}){why}")
             elif st.scenario_check:
-                reasons.append(f"scenario {sel.name} fails its check: {st.scenario_check}")
+                reasons.append(_check_reason(sel.name, st.scenario_check))
         if self._abort is not None:
             a = self._abort
             reasons.append(f"an abort is latched (by {a.by}: {a.reason or 'no reason'}); reset")

@@ -97,6 +97,11 @@ def test_selection_must_be_acknowledged_and_valid() -> None:
     cell.loop.check = "t=3 s: track beyond travel"
     cell.service.select_scenario("paper-moving", {"duration_s": 30}, "op")
     assert any("paper-moving fails its check: t=3 s" in r for r in cell.service.unmet())
+    cell.loop.publish(scenario_check="checking")
+    assert any(
+        "paper-moving is being checked (its reachability, then its warm-up)" in r
+        for r in cell.service.unmet()
+    )
     sent = cell.loop.commands[-1]
     assert sent.scenario == "paper-moving" and json.loads(sent.argument) == {"duration_s": 30}
 
