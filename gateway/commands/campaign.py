@@ -26,6 +26,7 @@ import argparse
 import json
 import os
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -34,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.scenario_spec import load_scenario
+from gateway.parent import ENV as PARENT_ENV
 from hilmsg.command import SEED_MAX
 from hilmsg.errors import ConfigError
 
@@ -104,7 +106,17 @@ def _cell_file(args: argparse.Namespace, out: Path) -> tuple[Path, int, str]:
     return path, cfg.api.port, token
 
 
+def _stop_on_sigterm() -> None:
+    """SIGTERM stops the campaign as Ctrl-C does: its cell is stopped in order."""
+
+    def on_term(_sig: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+
+
 def run(args: argparse.Namespace) -> int:
+    _stop_on_sigterm()
     try:
         spec = load_scenario(args.scenario)
     except ConfigError as exc:
@@ -135,15 +147,20 @@ def run(args: argparse.Namespace) -> int:
             url = f"http://127.0.0.1:{port}"
             log = (out / "run.log").open("w")
             _say(f"starting the cell ({path}; its log: {out / 'run.log'})")
+            # The cell stops when the campaign dies, even by SIGKILL (gateway/parent.py).
             proc = subprocess.Popen(
                 [sys.executable, "-m", "gateway.cli", "run", "--config", str(path)],
                 stdout=log,
                 stderr=subprocess.STDOUT,
+                env={**os.environ, PARENT_ENV: str(os.getpid())},
             )
         flights = _fly_all(url, token, spec.name, seeds, args.flight_timeout, proc)
     except (CampaignError, ConfigError) as exc:
         _say(f"cannot fly the campaign: {exc}")
         return 1
+    except KeyboardInterrupt:
+        _say("interrupted")
+        return 130
     finally:
         if proc is not None:
             _say("stopping the cell")

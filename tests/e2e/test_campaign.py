@@ -18,6 +18,7 @@ import pytest
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.acceptance]
 
 
+@pytest.mark.timeout(600)  # two flights of ~70 s each, the cell's start, two simulations
 def test_a_campaign_of_two_seeds_flies_both_and_compares_them_with_simulation(tmp_path):
     out = tmp_path / "camp"
     env = {k: v for k, v in os.environ.items() if k != "HILGW_TOKEN"}
