@@ -76,7 +76,15 @@ from hilmsg.keys import Keys
 from hilmsg.loop import HOLD_PERIOD_S, LOOP_STAGES, NO_STAGES, LoopState, LoopStatus, Stages
 from hilmsg.mission import FlightResult, MissionEvent, Phase
 from hilmsg.robot import RobotFeedback, RobotJointTarget, Verdict
-from hilmsg.sensors import AttitudeSample, BaroSample, GpsFix, ImuSample, LandingTargetFix
+from hilmsg.sensors import (
+    SIM_SEED_MAX,
+    AttitudeSample,
+    BaroSample,
+    GpsFix,
+    ImuSample,
+    LandingTargetFix,
+    SimSeedRequest,
+)
 from hilmsg.stewart import StewartCommand, StewartFeedback, StewartLegTarget
 
 log = logging.getLogger("hilgw.loop")
@@ -466,6 +474,8 @@ class CellLoop:
         self._status_pub = bus.publisher(k.loop_status, LoopStatus)
         self._event_pub = bus.publisher(k.mission_events, MissionEvent)
         self._result_pub = bus.publisher(k.mission_result, FlightResult)
+        self._sim_seed_pub = bus.publisher(k.sim_seed, SimSeedRequest)
+        self._sim_seed_seq = 0
         self.stats = CycleStats(rate_hz=cfg.loop.rate_hz)
         # Per-stage timing (LOOP_STAGES): this cycle's laps, the previous cycle's (published
         # in LoopState), and their sums and maxima since the last status.
@@ -733,6 +743,11 @@ class CellLoop:
         self._longest_misses = 0
         self.armed = True
         self.mode = Mode.PREPARE
+        if not p.ideal and 0 <= p.seed <= SIM_SEED_MAX:
+            # An emulated flight controller draws this flight's noise from its seed, as the
+            # simulation of the seed does (the MAVLink driver's PARAM_SET SIM_SEED).
+            self._sim_seed_seq += 1
+            self._sim_seed_pub.put(SimSeedRequest(self.clock_ns(), self._sim_seed_seq, p.seed))
         self.detail = f"moving to the start of '{p.scenario.name}' ({T:.1f} s)"
         self.event(Phase.PREPARE, f"armed: {self.detail}")
 

@@ -158,6 +158,7 @@ def child_specs(cfg: CellConfig, cell_file: Path) -> list[Child]:
         m.connection,
         "--status-every",
         "0",
+        *(["--sim-seed"] if m.emulated else []),
         *bus_args,
     ]
     children.append(Child("mavlink", mav, required=True, alive_token=ALIVE_TOKENS["mavlink"]))

@@ -47,6 +47,11 @@ class Keys:
         """``gps``, ``imu``, ``baro``, ``attitude`` or ``landing_target``."""
         return self.key("sensors", name)
 
+    @property
+    def sim_seed(self) -> str:
+        """:class:`~hilmsg.sensors.SimSeedRequest`: the emulated flight controller's seed."""
+        return self.key("mavlink", "sim_seed")
+
     # Loop and mission
     @property
     def loop_state(self) -> str:

@@ -177,3 +177,24 @@ class MavlinkLinkStatus(Message):
     clock_offset_ns: int  # gateway time minus sender boot time
     timesync_rtt_us: float | None
     tx_msgs: int
+
+
+# SIM_SEED travels bytewise in PARAM_SET's float field (drivers.mavlink.codec): up to this
+# value its bits are a finite float32; above, a NaN, whose bits float conversions may not keep.
+SIM_SEED_MAX = 0x7F7FFFFF
+
+
+@dataclass(frozen=True, slots=True)
+class SimSeedRequest(Message):
+    """The seed an emulated flight controller is to draw its sensor noise from, from now on:
+    the selected flight's seed, published by the loop as a flight on the sensors is armed.
+
+    The MAVLink driver passes it on as ``PARAM_SET SIM_SEED`` (only with ``set_sim_seed``:
+    an emulated flight controller), so that the cell's flight and the simulation of the same
+    seed draw the same sensor biases (``controller.scenario_spec.realize``'s sensor seed).
+    """
+
+    TYPE_ID = 0x0309
+    stamp_ns: int
+    seq: int
+    seed: int  # 0 .. SIM_SEED_MAX

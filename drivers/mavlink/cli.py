@@ -86,6 +86,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-timesync", action="store_true", help="align clocks on arrival times only")
     p.add_argument(
+        "--sim-seed",
+        action="store_true",
+        help="pass the loop's noise seed of each flight to an emulated flight controller "
+        "(PARAM_SET SIM_SEED); not for a real autopilot",
+    )
+    p.add_argument(
         "--cell", default="lab", help="Zenoh key prefix hil/<cell>/ (default %(default)s)"
     )
     p.add_argument(
@@ -149,6 +155,7 @@ def build_config(args: argparse.Namespace) -> Any:
         clock=ClockParams(use_timesync=not args.no_timesync),
         request_rates=args.request_rates or requests is not None,
         rate_requests=DEFAULT_RATE_REQUESTS if requests is None else requests,
+        set_sim_seed=args.sim_seed,
     )
 
 

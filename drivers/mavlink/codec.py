@@ -37,6 +37,7 @@ FRD body axes is ``(−tan angle_y, tan angle_x, 1)``.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 
 from drivers.mavlink.convert import (
@@ -61,6 +62,7 @@ from drivers.mavlink.geodesy import GeodeticOrigin, LocalTangentPlane
 from drivers.mavlink.wire import UINT16_MAX, MAVLinkMessage, mavlink
 from hilmsg.errors import ConfigError
 from hilmsg.frames import Quat, Vec3
+from hilmsg.sensors import SIM_SEED_MAX as _SIM_SEED_MAX
 from hilmsg.sensors import (
     AttitudeSample,
     BaroSample,
@@ -471,3 +473,34 @@ def landing_target_msg(
         mavlink.LANDING_TARGET_TYPE_VISION_FIDUCIAL,
         valid,
     )
+
+
+# --- the emulated flight controller's noise seed (PARAM_SET / PARAM_VALUE) -----------------------
+
+# An emulator-only parameter: the seed of an emulated flight controller's sensor noise, set
+# per flight so that a cell's flight and the simulation of the same seed draw the same sensor
+# biases. A real autopilot has no such parameter and ignores the PARAM_SET.
+SIM_SEED_PARAM = "SIM_SEED"
+SIM_SEED_MAX = _SIM_SEED_MAX  # carried bytewise as an INT32 (below)
+
+
+def int32_param_value(value: int) -> float:
+    """An INT32 parameter in PARAM_SET/PARAM_VALUE's float field, bytewise
+    (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): exact for every int32, where a
+    cast to float32 loses integers above 2^24."""
+    if not -(2**31) <= value < 2**31:
+        raise ValueError(f"{value} is not an int32")
+    return float(struct.unpack("<f", struct.pack("<i", value))[0])
+
+
+def int32_from_param_value(value: float) -> int:
+    """The inverse of :func:`int32_param_value` (the float's bytes read as an int32)."""
+    return int(struct.unpack("<i", struct.pack("<f", value))[0])
+
+
+def param_id(msg: MAVLinkMessage) -> str:
+    """A PARAM_* message's ``param_id`` as text (16 chars, NUL-padded on the wire)."""
+    pid = msg.param_id
+    if isinstance(pid, bytes):
+        pid = pid.decode("ascii", "replace")
+    return str(pid).split("\0", 1)[0]

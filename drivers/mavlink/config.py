@@ -111,6 +111,9 @@ class MavlinkConfig:
     reconnect_s: float = 1.0  # stream links (TCP, serial) are reopened after this
     gps_min_fix: int = 3  # below this GpsFixType the device is DEGRADED ("no 3D fix")
     max_seq_loss_ratio: float = 0.02  # above, per health period, the device is DEGRADED
+    # Pass the loop's SimSeedRequest on to the flight controller (PARAM_SET SIM_SEED): for an
+    # emulated one only; a real autopilot has no such parameter.
+    set_sim_seed: bool = False
 
     def __post_init__(self) -> None:
         parse_connection(self.connection, self.baud)  # refuses a malformed string here

@@ -26,12 +26,15 @@ as they arrive; there is no deadline to miss: staleness is reported instead
 
 Topics (``hilmsg.keys``): ``sensors/{imu,attitude,gps,baro,global_position,
 landing_target}``, ``sensors/<stream>/status`` (SensorStreamStatus),
-``mavlink/link`` (MavlinkLinkStatus), ``health/mavlink``, ``alive/mavlink``.
+``mavlink/link`` (MavlinkLinkStatus), ``health/mavlink``, ``alive/mavlink``; with
+``set_sim_seed`` it also drains ``mavlink/sim_seed`` (SimSeedRequest, polled by the
+reader thread) and passes each seed on as PARAM_SET SIM_SEED (docs/mavlink.md).
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import select
 import threading
 import time
@@ -41,7 +44,7 @@ from typing import Any
 from drivers.mavlink.config import MavlinkConfig
 from drivers.mavlink.session import MavlinkSession
 from drivers.mavlink.transport import Endpoint, UdpLink, open_link, parse_connection
-from hilmsg.bus import Bus, Publisher
+from hilmsg.bus import Bus, Poller, Publisher
 from hilmsg.errors import NotReady
 from hilmsg.health import DeviceHealth, HealthState
 from hilmsg.keys import Keys
@@ -55,6 +58,7 @@ from hilmsg.sensors import (
     LandingTargetFix,
     MavlinkLinkStatus,
     SensorStreamStatus,
+    SimSeedRequest,
 )
 
 _STREAM_TYPES: dict[str, type[Any]] = {
@@ -65,6 +69,7 @@ _STREAM_TYPES: dict[str, type[Any]] = {
     "global_position": GlobalPositionEstimate,
     "landing_target": LandingTargetFix,
 }
+log = logging.getLogger("hilgw.mavlink")
 _SELECT_S = 0.02
 _SELECT_MS = round(_SELECT_S * 1e3)
 _STATE_CHECK_NS = 20_000_000
@@ -101,6 +106,8 @@ class MavlinkDriver:
         self._stream_status_pubs: dict[str, Publisher[SensorStreamStatus]] = {}
         self._link_pub: Publisher[MavlinkLinkStatus] | None = None
         self._health_pub: Publisher[DeviceHealth] | None = None
+        self._seed_poller: Poller[SimSeedRequest] | None = None
+        self._seed_state = ""
         self._thread: threading.Thread | None = None
         self._poller: tuple[Any, select.poll] | None = None  # the link, registered once
         self._stop = threading.Event()
@@ -148,6 +155,8 @@ class MavlinkDriver:
         }
         self._link_pub = self._bus.publisher(link_status_key(k), MavlinkLinkStatus)
         self._health_pub = self._bus.publisher(k.health(DEVICE), DeviceHealth)
+        if cfg.set_sim_seed and self._seed_poller is None:
+            self._seed_poller = self._bus.poller(k.sim_seed, SimSeedRequest, capacity=4)
         self._state = LifecycleState.INACTIVE
 
     def activate(self) -> None:
@@ -177,6 +186,10 @@ class MavlinkDriver:
 
     def close(self) -> None:
         self.deactivate()
+        with contextlib.suppress(Exception):
+            if self._seed_poller is not None:
+                self._seed_poller.close()
+        self._seed_poller = None
         with contextlib.suppress(Exception):
             if self._link is not None:
                 self._link.close()
@@ -209,7 +222,12 @@ class MavlinkDriver:
                 else:
                     self._read_once(link, session)
                 now = self._clock()
+                if self._seed_poller is not None:
+                    self._take_sim_seed(session)
                 self._send_all(session.poll(now))
+                if session.sim_seed_state != self._seed_state:
+                    self._seed_state = session.sim_seed_state
+                    self._log_sim_seed(session)
                 if now >= next_health:
                     state = self._publish_health(now)
                     next_health = now + int(cfg.health_period_s * 1e9)
@@ -273,6 +291,26 @@ class MavlinkDriver:
                 self._send_all(out)
             if not poller[1].poll(0):
                 return  # nothing more queued: no read that fails (EAGAIN) to find that out
+
+    def _take_sim_seed(self, session: MavlinkSession) -> None:
+        assert self._seed_poller is not None
+        for req, _rx in self._seed_poller.drain():
+            try:
+                session.request_sim_seed(req.seed)
+            except ValueError as exc:
+                log.warning("MAVLink: SimSeedRequest refused: %s", exc)
+                continue
+
+    def _log_sim_seed(self, session: MavlinkSession) -> None:
+        state = session.sim_seed_state
+        if state == "acknowledged":
+            log.info("MAVLink: the flight controller draws its noise from SIM_SEED = %s",
+                     session.sim_seed_acked)  # fmt: skip
+        elif state == "not acknowledged":
+            log.warning(
+                "MAVLink: the flight controller did not acknowledge PARAM_SET SIM_SEED "
+                "(not an emulated one?): its sensor noise is its own"
+            )
 
     def _link_failed(self, session: MavlinkSession, reason: str) -> None:
         session.link_error = reason

@@ -47,6 +47,8 @@ Output = tuple[str, Message]
 """A converted sample and the stream (topic) it belongs to."""
 
 _TIMESYNC_OUTSTANDING = 32
+_SIM_SEED_RETRY_NS = 250_000_000  # PARAM_SET SIM_SEED resent until acknowledged ...
+_SIM_SEED_TRIES = 4  # ... this many times; then the flight controller does not take it
 
 
 class StreamMonitor:
@@ -147,6 +149,12 @@ class MavlinkSession:
         self._next_heartbeat_ns: int | None = None
         self._next_timesync_ns: int | None = None
         self._rates_requested = False
+        # The emulated flight controller's noise seed for the next flight (request_sim_seed):
+        # (seed, tries so far, next try ns); the outcome in sim_seed_state.
+        self._sim_seed: tuple[int, int, int] | None = None
+        self._sim_seed_request: int | None = None  # set by any thread, taken by poll()
+        self.sim_seed_acked: int | None = None
+        self.sim_seed_state = ""  # "", "pending", "acknowledged", "not acknowledged"
         self._status_seq = 0
         self._health_seq = 0
         self._health_prev: tuple[int, int, int, int] | None = None  # t, rx, lost, expected
@@ -205,6 +213,8 @@ class MavlinkSession:
         elif name == "COMMAND_ACK":
             if int(msg.command) == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
                 self.acks += 1
+        elif name == "PARAM_VALUE" and codec.param_id(msg) == codec.SIM_SEED_PARAM:
+            self._on_sim_seed_value(msg)
         elif name != "HEARTBEAT":
             self.ignored += 1
         return None
@@ -294,6 +304,53 @@ class MavlinkSession:
             self._timesync_sent.remove(ts1)
             self.clock.on_timesync(ts1, tc1, rx_ns)
 
+    def _on_sim_seed_value(self, msg: MAVLinkMessage) -> None:
+        pending = self._sim_seed
+        if msg.param_type != mavlink.MAV_PARAM_TYPE_INT32:
+            self.invalid += 1
+            return
+        value = codec.int32_from_param_value(float(msg.param_value))
+        if pending is not None and value == pending[0]:
+            self._sim_seed = None
+            self.sim_seed_acked = value
+            self.sim_seed_state = "acknowledged"
+
+    def request_sim_seed(self, seed: int) -> None:
+        """Ask the flight controller (an emulated one: ``SIM_SEED``) to draw its sensor noise
+        from ``seed`` from now on: PARAM_SET, resent until its PARAM_VALUE comes back. Any
+        thread; sent by the next :meth:`poll` once a heartbeat names the flight controller.
+        A real autopilot has no SIM_SEED: after the retries the state reads "not
+        acknowledged" and nothing else changes."""
+        if not 0 <= seed <= codec.SIM_SEED_MAX:
+            raise ValueError(f"SIM_SEED {seed}: must be within 0..{codec.SIM_SEED_MAX}")
+        self._sim_seed_request = seed
+
+    def _poll_sim_seed(self, now_ns: int) -> None:
+        req = self._sim_seed_request
+        if req is not None:
+            self._sim_seed_request = None
+            self._sim_seed = (req, 0, now_ns)
+            self.sim_seed_state = "pending"
+        pending = self._sim_seed
+        if pending is None or now_ns < pending[2]:
+            return
+        seed, tries, _ = pending
+        if tries >= _SIM_SEED_TRIES:
+            self._sim_seed = None
+            self.sim_seed_state = "not acknowledged"
+            return
+        hb = self.heartbeat
+        self._send(
+            mavlink.MAVLink_param_set_message(
+                hb.system_id,
+                hb.component_id,
+                codec.SIM_SEED_PARAM.encode(),
+                codec.int32_param_value(seed),
+                mavlink.MAV_PARAM_TYPE_INT32,
+            )
+        )
+        self._sim_seed = (seed, tries + 1, now_ns + _SIM_SEED_RETRY_NS)
+
     def _on_reboot(self) -> None:
         self._rates_requested = False  # a rebooted autopilot forgets requested intervals
 
@@ -353,6 +410,8 @@ class MavlinkSession:
                     )
                 )
             self._rates_requested = True
+        if locked and (self._sim_seed is not None or self._sim_seed_request is not None):
+            self._poll_sim_seed(now_ns)
         return self.take_outgoing()
 
     # --- status and health -------------------------------------------------------------------

@@ -15,6 +15,7 @@ from hilmsg.command import CommandKind, MissionCommand
 from hilmsg.loop import HOLD_PERIOD_S, HOLD_TIMEOUT_S
 from hilmsg.mission import Phase
 from hilmsg.robot import Verdict
+from hilmsg.sensors import SimSeedRequest
 from hilmsg.stewart import StewartCommand
 
 
@@ -268,3 +269,28 @@ def test_a_failed_pre_arm_check_names_the_phase_and_how_far_into_it():
     text = _with_phases(check, phases)
     assert text == "robot fails at t = 5.800 s (TRACK, 1.8 s in; sample 290): A3 beyond its limit"
     assert _with_phases(check, []) == check.summary()
+
+
+def test_arming_a_flight_on_the_sensors_sends_its_seed_to_an_emulated_flight_controller():
+    # The MAVLink driver passes SimSeedRequest on as PARAM_SET SIM_SEED: the emulated flight
+    # controller then draws the flight's sensor biases as the simulation of the seed does.
+    cell = PerfectCell()
+    seeds: list[SimSeedRequest] = []
+    cell.bus.subscribe(cell.keys.sim_seed, SimSeedRequest, lambda m, _t: seeds.append(m))
+    assert cell.select("paper") == ""
+    cell.step(0)
+    cell.command(CommandKind.ARM, "paper")
+    cell.step(1)
+    assert cell.loop.mode == Mode.PREPARE
+    assert seeds == []  # ideal knowledge: no sensors to seed
+    cell.command(CommandKind.ABORT)
+    cell.step(2)
+    cell.command(CommandKind.RESET)
+    cell.step(3)
+    prepared = cell.loop.prepared
+    assert prepared is not None
+    cell.loop.prepared = dataclasses.replace(prepared, ideal=False, seed=11)
+    cell.command(CommandKind.ARM, "paper")
+    cell.step(4)
+    assert cell.loop.mode == Mode.PREPARE
+    assert [m.seed for m in seeds] == [11]
