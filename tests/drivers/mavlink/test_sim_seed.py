@@ -6,6 +6,8 @@ controller, is resent until the matching PARAM_VALUE, and a flight controller th
 answers (a real autopilot has no SIM_SEED) leaves the state "not acknowledged".
 """
 
+from typing import Any
+
 import pytest
 
 from drivers.mavlink import codec
@@ -38,14 +40,14 @@ class Fc:
             mavlink.MAVLink_param_value_message(b"SIM_SEED", value, ptype, 1, 0),
         )
 
-    def received(self, frames: list[bytes]) -> list:
+    def received(self, frames: list[bytes]) -> list[Any]:
         out = []
         for f in frames:
             out.extend(self.framer.feed(f))
         return out
 
 
-def param_sets(msgs: list) -> list:
+def param_sets(msgs: list[Any]) -> list[Any]:
     return [m for m in msgs if m.get_type() == "PARAM_SET"]
 
 
