@@ -502,6 +502,7 @@ def check_scenario(
     policy: Allocation = Allocation.SATURATE,
     q_reference: ArrayLike | None = None,
     strict: bool = True,
+    tracking: tuple[float, float, float] | None = None,
 ) -> ScenarioCheck:
     """Check a sampled scenario (uniform times ``t_s`` (N,), vehicle ``X_WB`` and deck
     ``X_WD`` poses (N, 4, 4) in W) for both devices, sample by sample.
@@ -510,7 +511,10 @@ def check_scenario(
     ``q_reference``, default mid-range) and then streamed through the real-time IK at
     the sample period, exactly as the loop would. With ``strict`` a CLAMPED
     robot sample (speed/acceleration not enough to follow) fails too; else only
-    UNREACHABLE does.
+    UNREACHABLE does. ``tracking`` = (metres, degrees, seconds): the loop's own rule for a
+    robot that no longer reproduces the vehicle (``loop.tracking_error_*``): a robot whose
+    streamed head stays further than that from the path for that long fails, as the loop
+    would abort the flight there.
     """
     t = np.asarray(t_s, dtype=np.float64)
     XB = np.asarray(X_WB, dtype=np.float64)
@@ -562,6 +566,7 @@ def check_scenario(
     else:
         state = stream.seed(X_RH[0], reference=check0.q)
         robot_failed = False
+        behind: tuple[int, float, float] | None = None  # (first index, worst mm, worst °)
         for i in range(n):
             state, res = stream.step(state, X_RH[i])
             q_traj[i] = res.q
@@ -572,6 +577,33 @@ def check_scenario(
             if bad and not robot_failed:
                 robot_failed = True
                 failures.append(ScenarioFailure("robot", i, float(t[i]), res.reasons))
+            if tracking is not None and not robot_failed:
+                e_mm, e_deg = res.position_error_m * 1e3, math.degrees(res.rotation_error_rad)
+                if e_mm <= tracking[0] * 1e3 and e_deg <= tracking[1]:
+                    behind = None
+                    continue
+                if behind is None:
+                    behind = (i, e_mm, e_deg)
+                else:
+                    behind = (behind[0], max(behind[1], e_mm), max(behind[2], e_deg))
+                i0 = behind[0]
+                if t[i] - t[i0] >= tracking[2]:
+                    robot_failed = True
+                    failures.append(
+                        ScenarioFailure(
+                            "robot",
+                            i0,
+                            float(t[i0]),
+                            (
+                                f"falls behind the vehicle: up to {behind[1]:.0f} mm, "
+                                f"{behind[2]:.1f}° for {t[i] - t[i0]:.2f} s (the loop aborts "
+                                f"beyond {tracking[0] * 1e3:.0f} mm or {tracking[1]:g}° for "
+                                f"{tracking[2]:g} s): its speeds and accelerations do not "
+                                f"follow the path there",
+                                *res.reasons,
+                            ),
+                        )
+                    )
     failures.sort(key=lambda f: f.index)
     return ScenarioCheck(
         ok=not failures,

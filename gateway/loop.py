@@ -190,16 +190,28 @@ def check_job(
     geom = _GEOMETRY_CACHE.get(cfg_json)
     if geom is None:
         geom = _GEOMETRY_CACHE[cfg_json] = build_geometry(CellConfig.model_validate_json(cfg_json))
+    lp = CellConfig.model_validate_json(cfg_json).loop
+    # The loop's own rule for a robot that no longer reproduces the vehicle: a path the IK
+    # follows only that far behind would abort the flight there.
+    tracking = (lp.tracking_error_m, lp.tracking_error_deg, lp.tracking_error_s)
     phases: list[tuple[float, str]] = []
     t, XB, XD = nominal_poses(scenario, 0.02, spec, phases, seed)
     check = check_scenario(
-        geom.mapping, geom.new_ik(), geom.platform, t, XB, XD, geom.allocation, strict=False
+        geom.mapping,
+        geom.new_ik(),
+        geom.platform,
+        t,
+        XB,
+        XD,
+        geom.allocation,
+        strict=False,
+        tracking=tracking,
     )
     q_start = np.array(check.q_robot[0]) if check.ok else None
     lengths = np.array(check.platform_lengths_m[0])
     if not check.ok:
         return _with_phases(check, phases), q_start, lengths
-    margin = CellConfig.model_validate_json(cfg_json).loop.nav_margin_m if spec else 0.0
+    margin = lp.nav_margin_m if spec else 0.0
     if margin > 0.0:
         # The estimated flight deviates from the nominal by its navigation error: the
         # robot must reach the path shifted by ±margin along each world axis as well.
@@ -216,6 +228,7 @@ def check_job(
                     XD,
                     geom.allocation,
                     strict=False,
+                    tracking=tracking,
                 )
                 if not c.ok:
                     return (

@@ -215,3 +215,26 @@ def test_the_compiled_single_direction_max_offset_is_the_vectorised_one() -> Non
         expected = float(max_offset(GEOM, u[None], R[None])[0])
         assert max_offset_one(GEOM, u, R) == pytest.approx(expected, abs=1e-12)
     assert max_offset_one(GEOM, np.array([0.0, 0.0, 1.0]), rotation_from_rpy(0.8, 0, 0)) == 0.0
+
+
+def test_a_path_too_fast_for_the_robot_fails_where_the_loop_would_abort() -> None:
+    # The same path in under a third of the time: faster than the joints and the track can
+    # follow. The streamed head lags (CLAMPED) for seconds before the IK gives the path up
+    # (UNREACHABLE); the loop would abort at the lag, by its tracking rule, and with
+    # ``tracking`` the check fails there and says why.
+    t, X_WB, X_WD = _scenario(heave_m=0.0, roll_deg=0.0)  # a still deck: only the robot
+    fast = t / 3.5
+    loose = check_scenario(MAPPING, IK, GEOM, fast, X_WB, X_WD, strict=False)
+    (gave_up,) = loose.failures
+    assert "unreachable" in gave_up.reasons[0]
+    ruled = check_scenario(
+        MAPPING, IK, GEOM, fast, X_WB, X_WD, strict=False, tracking=(0.05, 5.0, 0.25)
+    )
+    (fail,) = ruled.failures
+    assert fail.device == "robot" and fail.t_s < gave_up.t_s - 0.25
+    assert "falls behind the vehicle" in fail.reasons[0] and "0.25 s" in fail.reasons[0]
+    # At its own pace the path is followed: the rule passes it.
+    slow = check_scenario(
+        MAPPING, IK, GEOM, t, X_WB, X_WD, strict=False, tracking=(0.05, 5.0, 0.25)
+    )
+    assert slow.ok, slow.summary()
