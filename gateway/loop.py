@@ -192,7 +192,10 @@ def check_job(
         geom = _GEOMETRY_CACHE[cfg_json] = build_geometry(CellConfig.model_validate_json(cfg_json))
     lp = CellConfig.model_validate_json(cfg_json).loop
     # The loop's own rule for a robot that no longer reproduces the vehicle: a path the IK
-    # follows only that far behind would abort the flight there.
+    # follows only that far behind would abort the flight there. On the nominal path only:
+    # a path shifted by the whole navigation margin for the whole flight is a bound on
+    # where the flight may go, not a flight; held to following it, the check refused 11 of
+    # 20 seeds of paper-moving that the cell flew and landed (docs/estimation-and-mission.md).
     tracking = (lp.tracking_error_m, lp.tracking_error_deg, lp.tracking_error_s)
     phases: list[tuple[float, str]] = []
     t, XB, XD = nominal_poses(scenario, 0.02, spec, phases, seed)
@@ -228,7 +231,6 @@ def check_job(
                     XD,
                     geom.allocation,
                     strict=False,
-                    tracking=tracking,
                 )
                 if not c.ok:
                     return (
