@@ -6,6 +6,13 @@ import math
 from dataclasses import replace
 from typing import Any
 
+from controller.sensor_models import (
+    BaroModelParams,
+    CameraModelParams,
+    GpsModelParams,
+    HeadingModelParams,
+    ImuModelParams,
+)
 from drivers.abb_egm.limits import JointLimits
 from drivers.mavlink.codec import FrameContext
 from gateway.cell import CellGeometry
@@ -15,7 +22,6 @@ from sim_backends.abb_robot.emulator import RobotEmulatorConfig
 from sim_backends.abb_robot.model import MotionParams
 from sim_backends.cell.emulator import CellEmulatorConfig
 from sim_backends.flight_controller.emulator import FcEmulatorConfig
-from sim_backends.flight_controller.models import BaroParams, CameraParams, GpsParams, ImuParams
 from sim_backends.stewart.emulator import EmulatorConfig
 
 
@@ -34,21 +40,24 @@ def udp_port_of(connection: str) -> int:
 
 def cell_sensor_params(k: float) -> dict[str, Any]:
     """The emulated sensor head's noise at the cell's scale ``k`` (cell length per world
-    length), so that mapped back to the world it is the world-scale sensor's.
+    length), so that mapped back to the world it is the world-scale sensor's: the offline
+    simulation's models at their defaults (``controller.sensor_models``), scaled.
 
     Lengths scale by k (GPS and baro errors, the accelerometer's noise and bias, which the
     loop divides by k); the camera's range-squared noise σ = c·r² becomes c/k in the
-    cell's metres, its ranges and marker scale by k; angles and rates do not change.
+    cell's metres, its ranges, its mounting offset and the marker scale by k; angles and
+    rates do not change (the heading model is the world's).
     """
-    imu, gps, baro, cam = ImuParams(), GpsParams(), BaroParams(), CameraParams()
+    imu, gps, baro, cam = ImuModelParams(), GpsModelParams(), BaroModelParams(), CameraModelParams()
+    marker_size_m = FcEmulatorConfig().marker_size_m
     return {
         "imu": replace(
             imu,
             accel_noise_density=imu.accel_noise_density * k,
             accel_bias_sigma_mps2=imu.accel_bias_sigma_mps2 * k,
             accel_bias_walk=imu.accel_bias_walk * k,
-            interval_mean_accel=True,  # the robot's motion is stepwise (see ImuParams)
         ),
+        "imu_interval_mean_accel": True,  # the robot's motion is stepwise (see ImuModel)
         "gps": replace(
             gps,
             sigma_h_m=gps.sigma_h_m * k,
@@ -66,8 +75,10 @@ def cell_sensor_params(k: float) -> dict[str, Any]:
             range_noise_at_1m_m=cam.range_noise_at_1m_m / k,
             min_range_m=cam.min_range_m * k,
             max_range_m=cam.max_range_m * k,
-            marker_size_m=cam.marker_size_m * k,
+            p_BC_m=(cam.p_BC_m[0] * k, cam.p_BC_m[1] * k, cam.p_BC_m[2] * k),
         ),
+        "marker_size_m": marker_size_m * k,
+        "heading": HeadingModelParams(),
     }
 
 

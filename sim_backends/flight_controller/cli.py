@@ -72,17 +72,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def build(args: argparse.Namespace) -> tuple[FcEmulatorConfig, ScriptedTruth]:
     """``(FcEmulatorConfig, TruthSource)`` the arguments describe (raises ConfigError)."""
+    from controller.sensor_models import CameraModelParams, GpsModelParams, ImuModelParams
     from sim_backends.flight_controller.emulator import FcEmulatorConfig
-    from sim_backends.flight_controller.models import CameraParams, GpsParams, ImuParams
     from sim_backends.flight_controller.truth import scripted
 
     cfg = FcEmulatorConfig(
         connection=args.connection,
         system_id=args.system_id,
         seed=args.seed,
-        imu=ImuParams(rate_hz=args.imu_rate),
-        gps=GpsParams(dropout_rate_per_min=args.gps_dropouts_per_min),
-        camera=CameraParams(rate_hz=args.camera_rate),
+        imu=ImuModelParams(rate_hz=args.imu_rate),
+        gps=GpsModelParams(dropout_rate_per_min=args.gps_dropouts_per_min),
+        camera=CameraModelParams(rate_hz=args.camera_rate),
         unix_time_usec=args.unix_time,
     )
     cfg = replace(cfg, rates={**cfg.rates, "imu": args.imu_rate, "camera": args.camera_rate})

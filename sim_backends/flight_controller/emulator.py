@@ -7,8 +7,12 @@ Two layers, as for the other emulated devices:
   (``handle``). Every sample is taken at its nominal time on a fixed-rate
   schedule and stamped with that time on the emulated autopilot's boot
   clock; the GPS and the camera deliver later (their latency), first in,
-  first out. Noise comes from per-sensor seeded generators, so a seed and a
-  schedule give the same bytes on every run (``tests`` rely on it).
+  first out. The readings are the offline simulation's sensor models
+  (:mod:`.models`, on :mod:`controller.sensor_models`); their noise comes
+  from per-sensor generators derived from the sensor seed, so a seed and a
+  schedule give the same bytes on every run (``tests`` rely on it), and
+  :meth:`FcCore.reseed` (or a PARAM_SET of ``SIM_SEED``) starts a flight's
+  noise and turn-on biases as the simulation does for that seed.
 * :class:`FlightControllerEmulator`, the device: a UDP link (``udpout`` to the
   gateway's ``udpin`` by default, as PX4 SITL talks to a ground station), a
   thread that runs the core on ``time.monotonic_ns``, the lifecycle and the
@@ -21,7 +25,7 @@ MAV_COMP_ID_CAMERA, with its own heartbeat and sequence numbers), default rates:
 HEARTBEAT              1 Hz      autopilot (quadrotor, generic) and camera
 HIGHRES_IMU            250 Hz    specific force, rates (bias + noise), pressure
 SCALED_IMU             off       the same in mG / mrad/s (``rates["scaled_imu"]``)
-ATTITUDE_QUATERNION    50 Hz     the autopilot's attitude estimate (small noise)
+ATTITUDE_QUATERNION    50 Hz     the autopilot's attitude (heading model: yaw bias, noise)
 ATTITUDE               10 Hz     the same as Euler angles
 GPS_RAW_INT            5 Hz      σ 1.5 m horizontal, 3 m vertical, dropouts: no fix
 GLOBAL_POSITION_INT    10 Hz     the autopilot's fused position (σ 0.2 m)
@@ -30,6 +34,8 @@ LANDING_TARGET         30 Hz     per camera frame with the marker in view, after
                                  30–100 ms; BODY_FRD position, image angles, q
 TIMESYNC               on request, ``tc1`` = boot clock in ns
 COMMAND_ACK            to MAV_CMD_SET_MESSAGE_INTERVAL (which it obeys)
+PARAM_VALUE            of SIM_SEED (int32, bytewise), to PARAM_SET / PARAM_REQUEST_*
+STATUSTEXT             a warning when a PARAM_SET of SIM_SEED is refused
 =====================  ========  =================================================
 
 Faults (``FcCore`` methods, proxied by the emulator): GPS dropout, camera
@@ -45,17 +51,28 @@ import heapq
 import math
 import random
 import select
+import struct
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
+from controller.sensor_models import (
+    BaroModelParams,
+    CameraModelParams,
+    GpsModelParams,
+    HeadingModelParams,
+    ImuBias,
+    ImuModelParams,
+    Noise,
+    imu_initial_bias,
+)
 from drivers.mavlink import codec
 from drivers.mavlink.convert import (
     euler_zyx_from_q,
-    q_from_axis_angle,
-    q_mul,
     q_NB_frd_from_q_WB,
     yaw_enu_from_heading_ned,
 )
@@ -67,13 +84,10 @@ from hilmsg.lifecycle import LifecycleState
 from sim_backends.flight_controller.fastpack import pack
 from sim_backends.flight_controller.models import (
     BaroModel,
-    BaroParams,
     CameraModel,
-    CameraParams,
     GpsModel,
-    GpsParams,
+    HeadingModel,
     ImuModel,
-    ImuParams,
 )
 from sim_backends.flight_controller.truth import TruthSource, TruthState
 
@@ -109,14 +123,14 @@ _DATAGRAM_BYTES = 1400  # batch frames into datagrams below a typical MTU, as PX
 def _default_rates() -> dict[str, float]:
     return {
         "heartbeat": 1.0,
-        "imu": ImuParams().rate_hz,
+        "imu": ImuModelParams().rate_hz,
         "scaled_imu": 0.0,
         "attitude_quaternion": 50.0,
-        "attitude": 10.0,
-        "gps": GpsParams().rate_hz,
+        "attitude": HeadingModelParams().rate_hz,
+        "gps": GpsModelParams().rate_hz,
         "global_position": 10.0,
-        "baro": BaroParams().rate_hz,
-        "camera": CameraParams().rate_hz,
+        "baro": BaroModelParams().rate_hz,
+        "camera": CameraModelParams().rate_hz,
     }
 
 
@@ -128,14 +142,19 @@ class FcEmulatorConfig:
     system_id: int = 1
     component_id: int = mavlink.MAV_COMP_ID_AUTOPILOT1
     camera_component_id: int = mavlink.MAV_COMP_ID_CAMERA
-    seed: int = 0
+    seed: int = 0  # the sensor seed at start (FcCore.reseed)
     frame: codec.FrameContext = field(default_factory=codec.FrameContext)
-    imu: ImuParams = field(default_factory=ImuParams)
-    gps: GpsParams = field(default_factory=GpsParams)
-    baro: BaroParams = field(default_factory=BaroParams)
-    camera: CameraParams = field(default_factory=CameraParams)
+    # The sensors: the offline simulation's models and parameters (controller.sensor_models).
+    imu: ImuModelParams = field(default_factory=ImuModelParams)
+    gps: GpsModelParams = field(default_factory=GpsModelParams)
+    baro: BaroModelParams = field(default_factory=BaroModelParams)
+    heading: HeadingModelParams = field(default_factory=HeadingModelParams)  # the attitude
+    camera: CameraModelParams = field(default_factory=CameraModelParams)
+    # What the wire needs beyond them.
+    imu_temperature_c: float = 35.0  # HIGHRES_IMU's temperature: a flight controller runs warm
+    imu_interval_mean_accel: bool = False  # see models.ImuModel
+    marker_size_m: float = 0.4  # LANDING_TARGET's size_x / size_y
     rates: dict[str, float] = field(default_factory=_default_rates)
-    attitude_noise_rad: float = 0.002  # the autopilot's own attitude estimate error, 1σ
     position_noise_m: float = 0.2  # its fused position error (GLOBAL_POSITION_INT), 1σ
     boot_offset_s: float = 42.0  # the autopilot's uptime when the emulator starts
     clock_skew_ppm: float = 0.0  # its crystal against the gateway's clock
@@ -157,9 +176,77 @@ class FcEmulatorConfig:
             raise ConfigError("boot_offset_s must be ≥ 0 and |clock_skew_ppm| < 1000")
         if not self.max_backlog_s > 0.0:
             raise ConfigError("max_backlog_s must be > 0")
+        _check_seed(self.seed)
+        if not (math.isfinite(self.marker_size_m) and self.marker_size_m > 0.0):
+            raise ConfigError(f"marker_size_m = {self.marker_size_m!r}: must be > 0")
+        if not (math.isfinite(self.position_noise_m) and self.position_noise_m >= 0.0):
+            raise ConfigError(f"position_noise_m = {self.position_noise_m!r}: must be ≥ 0")
 
     def with_rates(self, **rates: float) -> FcEmulatorConfig:
         return replace(self, rates={**self.rates, **rates})
+
+
+SIM_SEED = "SIM_SEED"  # the one parameter: the sensor seed (PARAM_SET reseeds)
+SIM_SEED_MAX = 0x7F7F_FFFF  # its bytes as a float32 stay finite (see _seed_from_param)
+# Per-sensor generators: default_rng([seed, i]) for these i.
+_STREAM_KEYS = {"imu": 1, "gps": 2, "baro": 3, "heading": 4, "camera": 5, "estimate": 6}
+
+
+def _check_seed(seed: object) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"sensor seed {seed!r}: expected an integer ≥ 0")
+    return seed
+
+
+def _turn_on(
+    cfg: FcEmulatorConfig, sensor_seed: int | np.random.SeedSequence
+) -> tuple[tuple[ImuBias, float, float], tuple[Noise, ...]]:
+    """((IMU bias, baro bias, yaw bias), one Noise per sensor) for ``sensor_seed``.
+
+    The biases in the offline simulation's order (``controller.flight_sim.fly``).
+    """
+    if isinstance(sensor_seed, np.random.SeedSequence):
+        ss = sensor_seed
+
+        def gen(i: int) -> np.random.Generator:
+            return np.random.default_rng(
+                np.random.SeedSequence(ss.entropy, spawn_key=(*ss.spawn_key, i))
+            )
+
+        first = np.random.default_rng(ss)
+    else:
+        seed = _check_seed(sensor_seed)
+
+        def gen(i: int) -> np.random.Generator:
+            return np.random.default_rng([seed, i])
+
+        first = np.random.default_rng(seed)
+    noise = Noise(first)
+    imu_bias = imu_initial_bias(cfg.imu, noise)
+    baro_bias = cfg.baro.bias_sigma_m * noise.normal()
+    yaw_bias = cfg.heading.yaw_bias_sigma_rad * noise.normal()
+    noises = tuple(Noise(gen(i)) for i in _STREAM_KEYS.values())
+    return (imu_bias, baro_bias, yaw_bias), noises
+
+
+def _seed_from_param(value: float, param_type: int) -> tuple[int | None, str]:
+    """The seed a PARAM_SET of SIM_SEED carries (MAVLink's bytewise encoding), or the reason
+    it is refused. The bytes of a float32 whose int32 is above ``SIM_SEED_MAX`` are an
+    infinity or a NaN, which a decoder need not carry bit for bit, so they are refused."""
+    if param_type != mavlink.MAV_PARAM_TYPE_INT32:
+        return None, f"type {param_type}, expected MAV_PARAM_TYPE_INT32"
+    if not math.isfinite(value):
+        return None, "not a finite value"
+    seed: int = struct.unpack("<i", struct.pack("<f", value))[0]
+    if not 0 <= seed <= SIM_SEED_MAX:
+        return None, f"{seed} out of range 0..{SIM_SEED_MAX}"
+    return seed, ""
+
+
+def _param_float(seed: int) -> float:
+    """An int32 carried bytewise in PARAM_VALUE's float field."""
+    value: float = struct.unpack("<f", struct.pack("<i", seed))[0]
+    return value
 
 
 class FcCore:
@@ -173,14 +260,17 @@ class FcCore:
         self.rates = full
         self.mav = new_mav(cfg.system_id, cfg.component_id)
         self.cam_mav = new_mav(cfg.system_id, cfg.camera_component_id)
-        seed = cfg.seed
-        self.imu = ImuModel(cfg.imu, random.Random(f"{seed}/imu"))
-        self.gps = GpsModel(cfg.gps, random.Random(f"{seed}/gps"))
-        self.baro = BaroModel(cfg.baro, cfg.frame, random.Random(f"{seed}/baro"))
-        self.camera = CameraModel(cfg.camera, random.Random(f"{seed}/camera"))
-        self._est_rng = random.Random(f"{seed}/estimate")
+        self.sensor_seed = seed = cfg.seed
+        (imu_bias, baro_bias, yaw_bias), noises = _turn_on(cfg, seed)
+        n_imu, n_gps, n_baro, n_heading, n_camera, n_est = noises
+        self.imu = ImuModel(cfg.imu, n_imu, imu_bias, cfg.imu_interval_mean_accel)
+        self.gps = GpsModel(cfg.gps, n_gps)
+        self.baro = BaroModel(cfg.baro, cfg.frame, n_baro, baro_bias)
+        self.heading = HeadingModel(cfg.heading, n_heading, yaw_bias)
+        self.camera = CameraModel(cfg.camera, cfg.marker_size_m, n_camera)
+        self._est_noise = n_est
         self._wire_rng = random.Random(f"{seed}/wire")
-        self._cam_rng = random.Random(f"{seed}/camera-latency")
+        self.reseeds = 0
         self._framer = Framer(new_mav(cfg.system_id, cfg.component_id), datagram=True)
         self.enabled = dict.fromkeys(STREAMS, True)
         self._next_ns: dict[str, int] = dict.fromkeys(STREAMS, 0)
@@ -196,6 +286,7 @@ class FcCore:
         self.reboots = 0
         self.timesync_answered = 0
         self.commands: list[tuple[int, float, float]] = []
+        self.param_refused = 0
         self._truth_cache: tuple[int, TruthState, bool] | None = None
 
     # --- clocks --------------------------------------------------------------------------------
@@ -222,6 +313,32 @@ class FcCore:
         s = self.truth.sample(t_ns * 1e-9) if head is None else head(t_ns * 1e-9)
         self._truth_cache = (t_ns, s, head is None)
         return s
+
+    # --- per-flight seeding --------------------------------------------------------------------
+    def reseed(self, sensor_seed: int | np.random.SeedSequence) -> None:
+        """Restart every model's noise from ``sensor_seed``, with new turn-on biases.
+
+        The biases are drawn as the offline simulation (``controller.flight_sim.fly``) draws
+        them: one ``Noise(np.random.default_rng(sensor_seed))``, the IMU's initial bias, then
+        the baro's, then the yaw bias, as standard normals times this emulator's sigmas (the
+        cell's, scaled by its k: mapped back to the world they are the simulation's). The
+        white noise after that comes from one generator per sensor derived from the seed
+        (``default_rng([sensor_seed, i])``). A ``SeedSequence`` (the simulation's own
+        ``Realization.sensor_seed``) is taken as it is, its sensors' generators spawned from it.
+        The states the faults set (a GPS dropout, a camera blackout) and the counters go on.
+        """
+        cfg = self.config
+        (imu_bias, baro_bias, yaw_bias), noises = _turn_on(cfg, sensor_seed)
+        n_imu, n_gps, n_baro, n_heading, n_camera, n_est = noises
+        self.imu.restart(n_imu, imu_bias)
+        self.gps.restart(n_gps)
+        self.baro.restart(n_baro, baro_bias)
+        self.heading.restart(n_heading, yaw_bias)
+        self.camera.restart(n_camera)
+        self._est_noise = n_est
+        # SIM_SEED reads back -1 after a SeedSequence (not an integer seed).
+        self.sensor_seed = sensor_seed if isinstance(sensor_seed, int) else -1
+        self.reseeds += 1
 
     # --- faults --------------------------------------------------------------------------------
     def inject_gps_dropout(self, t_ns: int, duration_s: float) -> None:
@@ -354,28 +471,33 @@ class FcCore:
                 accel,
                 gyro,
                 self.baro.mean_pressure_pa(truth),
-                cfg.imu.temperature_c,
+                cfg.imu_temperature_c,
             )
         elif stream == "scaled_imu":
             accel, gyro = self.imu.sample(truth, self._dt_s(stream, t_ns))
             msg = codec.scaled_imu_msg(self._time_boot_ms(t_ns), accel, gyro)
         elif stream in ("attitude_quaternion", "attitude"):
-            q, omega = self._attitude_estimate(truth)
+            # The attitude with the heading model's errors; the rates as the IMU's truth
+            # (the simulation's heading samples carry the true rates too).
+            q = self.heading.sample(truth)
             make = (
                 codec.attitude_quaternion_msg
                 if stream == "attitude_quaternion"
                 else codec.attitude_msg
             )
-            msg = make(self._time_boot_ms(t_ns), q, omega)
+            msg = make(self._time_boot_ms(t_ns), q, truth.omega_H_rad_s)
         elif stream == "gps":
             return self._gps(truth, t_ns)
         elif stream == "global_position":
-            rng = self._est_rng
-            s = cfg.position_noise_m
-            p = tuple(c + rng.gauss(0.0, s) for c in truth.p_WH_m)
+            e = self._est_noise.normal3(cfg.position_noise_m)
+            p = truth.p_WH_m
             yaw = _yaw_of(truth)
             msg = codec.global_position_int_msg(
-                cfg.frame, self._time_boot_ms(t_ns), (p[0], p[1], p[2]), truth.v_WH_mps, yaw
+                cfg.frame,
+                self._time_boot_ms(t_ns),
+                (p[0] + e[0], p[1] + e[1], p[2] + e[2]),
+                truth.v_WH_mps,
+                yaw,
             )
         elif stream == "baro":
             pressure, temp = self.baro.sample(truth, self._dt_s(stream, t_ns))
@@ -387,17 +509,6 @@ class FcCore:
             raise AssertionError(stream)
         self.sent[stream] += 1
         return [pack(self.mav, msg)]
-
-    def _attitude_estimate(self, truth: TruthState) -> tuple[Any, Any]:
-        rng = self._est_rng
-        s = self.config.attitude_noise_rad
-        if s <= 0.0:
-            return truth.q_WH, truth.omega_H_rad_s
-        axis = (rng.gauss(0.0, 1.0), rng.gauss(0.0, 1.0), rng.gauss(0.0, 1.0))
-        q = q_mul(truth.q_WH, q_from_axis_angle(axis, rng.gauss(0.0, s)))
-        w = truth.omega_H_rad_s
-        omega = (w[0] + rng.gauss(0.0, s), w[1] + rng.gauss(0.0, s), w[2] + rng.gauss(0.0, s))
-        return q, omega
 
     def _gps(self, truth: TruthState, t_ns: int) -> list[bytes]:
         r = self.gps.sample(truth, t_ns * 1e-9, self._dt_s("gps", t_ns))
@@ -425,13 +536,12 @@ class FcCore:
         self.sent["camera"] += 1
         if fix is None:
             return
-        p = self.config.camera
-        latency = self._cam_rng.uniform(p.latency_min_s, p.latency_max_s)
+        latency = self.camera.latency_s()
         send_at = max(t_ns + round(latency * 1e9), self._cam_last_send_ns)  # FIFO pipeline
         self._cam_last_send_ns = send_at
         msg = codec.landing_target_msg(
             self._time_usec(t_ns),
-            p.target_num,
+            self.config.camera.target_id,
             fix.angle_x_rad,
             fix.angle_y_rad,
             fix.distance_m,
@@ -457,7 +567,50 @@ class FcCore:
                 self.timesync_answered += 1
             elif name == "COMMAND_LONG" and int(msg.target_system) in (0, self.config.system_id):
                 replies.extend(self._command(msg))
+            elif name in _PARAM_MESSAGES and self._for_autopilot(msg):
+                replies.extend(self._param(name, msg))
         return replies
+
+    def _for_autopilot(self, msg: MAVLinkMessage) -> bool:
+        cfg = self.config
+        return int(msg.target_system) in (0, cfg.system_id) and int(msg.target_component) in (
+            0,
+            cfg.component_id,
+        )
+
+    def _param(self, name: str, msg: MAVLinkMessage) -> list[bytes]:
+        """The parameter protocol for the one parameter, SIM_SEED (the sensor seed, an int32
+        carried bytewise): PARAM_SET reseeds and is answered by PARAM_VALUE; a value refused
+        is answered by a STATUSTEXT and the PARAM_VALUE of the seed unchanged."""
+        if name == "PARAM_REQUEST_LIST":
+            return [self._param_value()]
+        pid = _param_id(msg.param_id)
+        if name == "PARAM_REQUEST_READ":
+            if pid == SIM_SEED or (pid == "" and int(msg.param_index) == 0):
+                return [self._param_value()]
+            return []
+        if pid != SIM_SEED:
+            return []  # no other parameter
+        seed, why = _seed_from_param(float(msg.param_value), int(msg.param_type))
+        if seed is None:
+            text = f"{SIM_SEED} refused: {why}"
+            warn = mavlink.MAVLink_statustext_message(
+                mavlink.MAV_SEVERITY_WARNING, text.encode()[:50]
+            )
+            self.param_refused += 1
+            return [pack(self.mav, warn), self._param_value()]
+        self.reseed(seed)
+        return [self._param_value()]
+
+    def _param_value(self) -> bytes:
+        msg = mavlink.MAVLink_param_value_message(
+            SIM_SEED.encode(),
+            _param_float(self.sensor_seed),
+            mavlink.MAV_PARAM_TYPE_INT32,
+            1,
+            0,
+        )
+        return pack(self.mav, msg)
 
     def _command(self, msg: MAVLinkMessage) -> list[bytes]:
         cmd = int(msg.command)
@@ -482,6 +635,16 @@ class FcCore:
             cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
         )
         return [pack(self.mav, ack)]
+
+
+_PARAM_MESSAGES = ("PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST")
+
+
+def _param_id(raw: object) -> str:
+    """A param_id as pymavlink gives it (str, or bytes on some versions), up to its NUL."""
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\0", 1)[0]
 
 
 def _yaw_of(truth: TruthState) -> float:
@@ -624,6 +787,11 @@ class FlightControllerEmulator:
     def reboot(self) -> None:
         with self._lock:
             self.core.reboot(self.now_ns())
+
+    def reseed(self, sensor_seed: int) -> None:
+        """A new flight's sensor noise and turn-on biases (``FcCore.reseed``)."""
+        with self._lock:
+            self.core.reseed(sensor_seed)
 
     # --- the loop: its own thread, or a host's (sim_backends.cell.host) ----------------------
     name = "flight controller"

@@ -11,6 +11,13 @@ from dataclasses import replace
 
 import pytest
 
+from controller.sensor_models import (
+    BaroModelParams,
+    CameraModelParams,
+    GpsModelParams,
+    HeadingModelParams,
+    ImuModelParams,
+)
 from drivers.mavlink.config import MavlinkConfig, StreamSpec
 from drivers.mavlink.convert import q_conj, q_rotate
 from drivers.mavlink.framing import Framer, pack
@@ -20,7 +27,6 @@ from hilmsg.errors import ConfigError
 from hilmsg.health import HealthState
 from hilmsg.sensors import ClockSource, GpsFixType
 from sim_backends.flight_controller.emulator import FcCore, FcEmulatorConfig
-from sim_backends.flight_controller.models import BaroParams, CameraParams, GpsParams, ImuParams
 from sim_backends.flight_controller.truth import GRAVITY_MPS2, scripted
 
 MS = 1_000_000
@@ -31,17 +37,19 @@ LATENCY = 300_000  # one-way, ns
 def quiet(**kw):
     """An emulator without noise or bias, so values can be checked against the truth."""
     cfg = FcEmulatorConfig(
-        imu=ImuParams(
+        imu=ImuModelParams(
             accel_noise_density=0, gyro_noise_density=0, accel_bias_sigma_mps2=0,
             gyro_bias_sigma_rad_s=0, accel_bias_walk=0, gyro_bias_walk=0,
         ),
-        gps=GpsParams(sigma_h_m=0, sigma_v_m=0, sigma_vel_mps=0),
-        baro=BaroParams(noise_sigma_m=0, bias_sigma_m=0, bias_walk_m=0),
-        camera=CameraParams(
+        gps=GpsModelParams(sigma_h_m=0, sigma_v_m=0, sigma_vel_mps=0),
+        baro=BaroModelParams(noise_sigma_m=0, bias_sigma_m=0, bias_walk_m=0),
+        camera=CameraModelParams(
             pixel_noise_px=0, range_noise_at_1m_m=0, orientation_noise_at_1m_rad=0,
-            burst_enter_p=0, blur_rate_rad_s=1e9,
+            frame_loss_enter_p=0, blur_rate_rad_s=1e9,
         ),
-        attitude_noise_rad=0.0,
+        heading=HeadingModelParams(
+            yaw_bias_sigma_rad=0, yaw_noise_sigma_rad=0, tilt_noise_sigma_rad=0
+        ),
         position_noise_m=0.0,
     )  # fmt: skip
     return replace(cfg, **kw)
