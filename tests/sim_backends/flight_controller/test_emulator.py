@@ -352,6 +352,9 @@ def test_param_set_of_sim_seed_reseeds_and_is_acknowledged():
     read = mavlink.MAVLink_param_request_read_message(1, 1, b"SIM_SEED", -1)
     (cur,) = replies(core, pack(new_mav(255, 190), read))
     assert cur.get_type() == "PARAM_VALUE" and cur.param_value == ack.param_value
+    listing = mavlink.MAVLink_param_request_list_message(1, 1)
+    (only,) = replies(core, pack(new_mav(255, 190), listing))
+    assert (only.param_id, only.param_value, only.param_count) == ("SIM_SEED", ack.param_value, 1)
     # The largest seed whose bytes are a finite float32.
     (ack,) = replies(core, param_set(_bytewise(SIM_SEED_MAX)))
     assert core.sensor_seed == SIM_SEED_MAX
