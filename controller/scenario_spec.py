@@ -89,6 +89,7 @@ from controller.sensor_models import (
     GpsModelParams,
     HeadingModelParams,
     ImuModelParams,
+    flight_seed_sequences,
 )
 from controller.wind import Gust, Turbulence, WindModel
 from hilmsg.errors import ConfigError
@@ -348,8 +349,7 @@ def _rotate_z(v: Vec3, a: float) -> Vec3:
 
 
 def realize(spec: ScenarioSpec, seed: int = 0) -> Realization:
-    ss = np.random.SeedSequence([seed, 0x48494C])
-    sea_seed, mc_seed, sensor_seed = ss.spawn(3)
+    sea_seed, mc_seed, sensor_seed = flight_seed_sequences(seed)
     mc = np.random.default_rng(mc_seed)
     d = spec.deck
     sea = None

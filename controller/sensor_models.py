@@ -95,6 +95,19 @@ class Noise:
         return lo + (hi - lo) * v
 
 
+def flight_seed_sequences(seed: int) -> list[np.random.SeedSequence]:
+    """(sea, dispersions, sensors): the three independent streams of flight ``seed``
+    (``controller.scenario_spec.realize``)."""
+    return np.random.SeedSequence([seed, 0x48494C]).spawn(3)
+
+
+def sensor_seed_of(seed: int) -> np.random.SeedSequence:
+    """The sensor-noise stream of flight ``seed`` (``Realization.sensor_seed``): what an
+    emulated flight controller told ``SIM_SEED = seed`` draws its noise from, so that the
+    cell's flight and the simulation of the seed share their sensors' turn-on biases."""
+    return flight_seed_sequences(seed)[2]
+
+
 def _nonneg(owner: str, **values: float) -> None:
     for name, v in values.items():
         if not (math.isfinite(v) and v >= 0.0):

@@ -51,7 +51,6 @@ import heapq
 import math
 import random
 import select
-import struct
 import threading
 import time
 from collections.abc import Callable
@@ -69,6 +68,7 @@ from controller.sensor_models import (
     ImuModelParams,
     Noise,
     imu_initial_bias,
+    sensor_seed_of,
 )
 from drivers.mavlink import codec
 from drivers.mavlink.convert import (
@@ -186,8 +186,8 @@ class FcEmulatorConfig:
         return replace(self, rates={**self.rates, **rates})
 
 
-SIM_SEED = "SIM_SEED"  # the one parameter: the sensor seed (PARAM_SET reseeds)
-SIM_SEED_MAX = 0x7F7F_FFFF  # its bytes as a float32 stay finite (see _seed_from_param)
+SIM_SEED = codec.SIM_SEED_PARAM  # the one parameter: the flight's seed (PARAM_SET reseeds)
+SIM_SEED_MAX = codec.SIM_SEED_MAX  # its bytes as a float32 stay finite (see _seed_from_param)
 # Per-sensor generators: default_rng([seed, i]) for these i.
 _STREAM_KEYS = {"imu": 1, "gps": 2, "baro": 3, "heading": 4, "camera": 5, "estimate": 6}
 
@@ -205,23 +205,19 @@ def _turn_on(
 
     The biases in the offline simulation's order (``controller.flight_sim.fly``).
     """
-    if isinstance(sensor_seed, np.random.SeedSequence):
-        ss = sensor_seed
+    # An integer is a flight's seed: its sensor stream is the simulation's own for that seed.
+    ss = (
+        sensor_seed
+        if isinstance(sensor_seed, np.random.SeedSequence)
+        else sensor_seed_of(_check_seed(sensor_seed))
+    )
 
-        def gen(i: int) -> np.random.Generator:
-            return np.random.default_rng(
-                np.random.SeedSequence(ss.entropy, spawn_key=(*ss.spawn_key, i))
-            )
+    def gen(i: int) -> np.random.Generator:
+        return np.random.default_rng(
+            np.random.SeedSequence(ss.entropy, spawn_key=(*ss.spawn_key, i))
+        )
 
-        first = np.random.default_rng(ss)
-    else:
-        seed = _check_seed(sensor_seed)
-
-        def gen(i: int) -> np.random.Generator:
-            return np.random.default_rng([seed, i])
-
-        first = np.random.default_rng(seed)
-    noise = Noise(first)
+    noise = Noise(np.random.default_rng(ss))
     imu_bias = imu_initial_bias(cfg.imu, noise)
     baro_bias = cfg.baro.bias_sigma_m * noise.normal()
     yaw_bias = cfg.heading.yaw_bias_sigma_rad * noise.normal()
@@ -237,16 +233,10 @@ def _seed_from_param(value: float, param_type: int) -> tuple[int | None, str]:
         return None, f"type {param_type}, expected MAV_PARAM_TYPE_INT32"
     if not math.isfinite(value):
         return None, "not a finite value"
-    seed: int = struct.unpack("<i", struct.pack("<f", value))[0]
+    seed = codec.int32_from_param_value(value)
     if not 0 <= seed <= SIM_SEED_MAX:
         return None, f"{seed} out of range 0..{SIM_SEED_MAX}"
     return seed, ""
-
-
-def _param_float(seed: int) -> float:
-    """An int32 carried bytewise in PARAM_VALUE's float field."""
-    value: float = struct.unpack("<f", struct.pack("<i", seed))[0]
-    return value
 
 
 class FcCore:
@@ -318,13 +308,14 @@ class FcCore:
     def reseed(self, sensor_seed: int | np.random.SeedSequence) -> None:
         """Restart every model's noise from ``sensor_seed``, with new turn-on biases.
 
-        The biases are drawn as the offline simulation (``controller.flight_sim.fly``) draws
-        them: one ``Noise(np.random.default_rng(sensor_seed))``, the IMU's initial bias, then
-        the baro's, then the yaw bias, as standard normals times this emulator's sigmas (the
+        An integer is a flight's seed (the selection's, ``SIM_SEED``): its sensor stream is
+        the simulation's for that seed, ``controller.scenario_spec.sensor_seed_of(seed)``
+        (``Realization.sensor_seed``; a ``SeedSequence`` is taken as it is). The biases are
+        drawn from it as the offline simulation (``controller.flight_sim.fly``) draws them:
+        one ``Noise(np.random.default_rng(stream))``, the IMU's initial bias, then the
+        baro's, then the yaw bias, as standard normals times this emulator's sigmas (the
         cell's, scaled by its k: mapped back to the world they are the simulation's). The
-        white noise after that comes from one generator per sensor derived from the seed
-        (``default_rng([sensor_seed, i])``). A ``SeedSequence`` (the simulation's own
-        ``Realization.sensor_seed``) is taken as it is, its sensors' generators spawned from it.
+        white noise after that comes from one generator per sensor spawned from the stream.
         The states the faults set (a GPS dropout, a camera blackout) and the counters go on.
         """
         cfg = self.config
@@ -584,7 +575,7 @@ class FcCore:
         is answered by a STATUSTEXT and the PARAM_VALUE of the seed unchanged."""
         if name == "PARAM_REQUEST_LIST":
             return [self._param_value()]
-        pid = _param_id(msg.param_id)
+        pid = codec.param_id(msg)
         if name == "PARAM_REQUEST_READ":
             if pid == SIM_SEED or (pid == "" and int(msg.param_index) == 0):
                 return [self._param_value()]
@@ -605,7 +596,7 @@ class FcCore:
     def _param_value(self) -> bytes:
         msg = mavlink.MAVLink_param_value_message(
             SIM_SEED.encode(),
-            _param_float(self.sensor_seed),
+            codec.int32_param_value(self.sensor_seed),
             mavlink.MAV_PARAM_TYPE_INT32,
             1,
             0,
@@ -638,13 +629,6 @@ class FcCore:
 
 
 _PARAM_MESSAGES = ("PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST")
-
-
-def _param_id(raw: object) -> str:
-    """A param_id as pymavlink gives it (str, or bytes on some versions), up to its NUL."""
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", "replace")
-    return str(raw).split("\0", 1)[0]
 
 
 def _yaw_of(truth: TruthState) -> float:

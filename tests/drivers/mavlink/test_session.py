@@ -132,7 +132,8 @@ def test_timesync_stamps_are_the_measurement_times_on_the_gateway_clock():
     for s in rig.samples["baro"][10:]:
         assert 0 <= (s.stamp_ns - GW) % (20 * MS) < MS
     for s in rig.samples["landing_target"]:
-        assert 30 * MS <= s.rx_ns - s.stamp_ns - LATENCY <= 100 * MS  # camera latency
+        # The camera latency (30–100 ms), sent at the first of the rig's 1 ms steps after it.
+        assert 30 * MS <= s.rx_ns - s.stamp_ns - LATENCY <= 101 * MS
     for s in rig.samples["gps"][2:]:
         assert s.rx_ns - s.stamp_ns - LATENCY == pytest.approx(100 * MS, abs=1)
 

@@ -106,3 +106,22 @@ def test_a_seed_out_of_range_is_refused(bad):
     with pytest.raises(ValueError, match="SIM_SEED"):
         s.request_sim_seed(bad)
     assert s.sim_seed_state == ""
+
+
+def test_the_emulated_flight_controller_takes_the_seed_and_draws_the_flights_biases():
+    from sim_backends.flight_controller.emulator import FcCore, FcEmulatorConfig
+    from sim_backends.flight_controller.truth import scripted
+
+    core = FcCore(FcEmulatorConfig(seed=0), scripted("hover"))
+    want = FcCore(FcEmulatorConfig(seed=1234), scripted("hover"))  # built with the seed
+    s = MavlinkSession(MavlinkConfig(), datagram=True)
+    for frame in core.step(0):
+        s.feed(frame, 0)  # its heartbeat names it
+    s.request_sim_seed(1234)
+    for t in range(1, 5):
+        for out in s.poll(t * MS):
+            for reply in core.handle(out, t * MS):
+                s.feed(reply, t * MS)
+    assert s.sim_seed_state == "acknowledged" and s.sim_seed_acked == 1234
+    assert core.sensor_seed == 1234 and core.reseeds == 1
+    assert core.imu.bias == want.imu.bias and core.baro.bias_m == want.baro.bias_m

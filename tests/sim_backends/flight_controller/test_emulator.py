@@ -19,6 +19,7 @@ from controller.sensor_models import (
     ImuModelParams,
     Noise,
     imu_initial_bias,
+    sensor_seed_of,
 )
 from drivers.mavlink.codec import FrameContext
 from drivers.mavlink.framing import Framer, pack
@@ -236,9 +237,10 @@ def biases(core):
     )
 
 
-def sim_biases(sensor_seed):
-    """flight_sim.fly's draws (controller/flight_sim.py, fly) at the world's defaults."""
-    noise = Noise(np.random.default_rng(sensor_seed))
+def sim_biases(seed):
+    """flight_sim.fly's draws for flight ``seed`` (controller/flight_sim.py, fly: from
+    ``realize(spec, seed).sensor_seed``) at the world's defaults."""
+    noise = Noise(np.random.default_rng(sensor_seed_of(seed)))
     imu = imu_initial_bias(ImuModelParams(), noise)
     baro = BaroModelParams().bias_sigma_m * noise.normal()
     yaw = HeadingModelParams().yaw_bias_sigma_rad * noise.normal()
@@ -284,6 +286,7 @@ def test_reseed_with_the_simulation_s_seed_sequence_gives_fly_s_own_biases(monke
     assert caught["params"] == ImuModelParams()  # the cell's source: the same defaults
     core = cell_core()
     core.reseed(realize(spec, 3).sensor_seed)
+    assert biases(core) == biases(core_of(3))  # SIM_SEED = 3: the flight seed's own stream
     accel, gyro, baro, yaw = biases(core)
     assert accel == pytest.approx(caught["imu"].accel_B_mps2, rel=1e-12)
     assert gyro == caught["imu"].gyro_B_rad_s
