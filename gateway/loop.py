@@ -677,6 +677,13 @@ class CellLoop:
             allocator = DeckAllocator(geom)
             X_WD = _deck_pose(prepared.scenario, 0.0)
             Xp, _corr = allocator(geom.mapping.deck_target(X_WD))
+            # Off the platform's neutral too: at neutral (a deck that starts there) the
+            # allocation returns before its stroke search, whose first (compiled) call then
+            # came in flight: paper-moving's first flight after a change of the module
+            # stalled its cycle for 1.73 s 0.1 s into SEARCH and aborted (overrun).
+            off = geom.mapping.deck_target(X_WD)
+            off[:3, 3] += (0.05, 0.03, 0.02)
+            allocator(off)
             allocator(geom.mapping.deck_target(X_WD))
             check_pose(geom.platform, Xp[:3, 3], Xp[:3, :3])
             leg_lengths(geom.platform, Xp[:3, 3], Xp[:3, :3])

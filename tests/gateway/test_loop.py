@@ -153,6 +153,24 @@ def test_each_scenario_is_warmed_up_before_its_first_flight():
     assert {"ideal:paper", "ideal:paper-moving"} <= cell.loop._warmed
 
 
+def test_the_warm_up_runs_the_allocations_stroke_search(monkeypatch):
+    # A deck that starts at the platform's neutral returns before the search; its first
+    # (compiled) call came in flight then, a 1.73 s stall 0.1 s into paper-moving's SEARCH.
+    import gateway.loop as loop_module
+
+    calls = []
+    real = loop_module.max_offset_one
+
+    def counted(*args):
+        calls.append(args)
+        return real(*args)
+
+    monkeypatch.setattr(loop_module, "max_offset_one", counted)
+    cell = PerfectCell()
+    assert cell.select("paper-moving") == ""
+    assert calls
+
+
 def test_skipped_slots_advance_the_trajectory_by_all_of_them():
     cell = PerfectCell()
     assert cell.select("paper") == ""
