@@ -67,7 +67,7 @@ from controller.vehicle import Idx, VehicleModel, euler_rates
 from gateway.cell import CellGeometry
 from gateway.config import CellConfig
 from gateway.estimated_flight import EstimatedFlight
-from gateway.rt import CycleStats, Periodic, PhaseLock
+from gateway.rt import CycleStats, Periodic, PhaseLock, normal_scheduling
 from gateway.sensor_mapping import OffsetHistory, SensorMapper
 from hilmsg.bus import Bus, Latest, Poller
 from hilmsg.command import CommandKind, MissionCommand, parse_select_argument
@@ -586,6 +586,11 @@ class CellLoop:
         ).start()
 
     def _finish_check(self, prepared: PreparedScenario, future: Future[Any]) -> None:
+        # A thread inherits the policy of the thread that starts it, here the cycle's
+        # SCHED_FIFO: a warm-up (a whole simulated flight; on a fresh clone its compiles)
+        # at the loop's priority starved the drivers for seconds ("process egm is not
+        # alive", stale health) while a campaign's cell started.
+        normal_scheduling()
         try:
             text, q_start, lengths = future.result()
             prepared.q_start, prepared.lengths_start = q_start, lengths
@@ -600,6 +605,7 @@ class CellLoop:
             prepared.done.set()
 
     def _check(self, prepared: PreparedScenario) -> None:
+        normal_scheduling()  # as _finish_check: not at the cycle's priority
         try:
             text, q_start, lengths = check_job(
                 self.cfg.model_dump_json(),

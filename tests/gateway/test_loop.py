@@ -171,6 +171,29 @@ def test_the_warm_up_runs_the_allocations_stroke_search(monkeypatch):
     assert calls
 
 
+def test_the_check_and_the_warm_up_leave_the_cycles_priority(monkeypatch):
+    # Started from the cycle's (SCHED_FIFO) thread, they inherit its policy; each goes back
+    # to normal scheduling before any work, on the thread that then warms up.
+    import threading
+
+    import gateway.loop as loop_module
+
+    normal, warmed = [], []
+    monkeypatch.setattr(
+        loop_module, "normal_scheduling", lambda: normal.append(threading.current_thread())
+    )
+    real = loop_module.CellLoop.warm_up
+
+    def warm_up(self, prepared):
+        warmed.append(threading.current_thread())
+        return real(self, prepared)
+
+    monkeypatch.setattr(loop_module.CellLoop, "warm_up", warm_up)
+    cell = PerfectCell()
+    assert cell.select("paper") == ""
+    assert warmed and warmed[0] in normal and warmed[0] is not threading.current_thread()
+
+
 def test_skipped_slots_advance_the_trajectory_by_all_of_them():
     cell = PerfectCell()
     assert cell.select("paper") == ""
