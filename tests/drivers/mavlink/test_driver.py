@@ -107,8 +107,11 @@ def rig():
 def test_every_stream_flows_stamped_on_the_gateway_clock(rig):
     driver, emu, col = rig
     col.wait(lambda: all(len(col.samples[n]) >= 3 for n in TYPES) and col.state() == HealthState.OK)
-    for s in col.samples["imu"][5:]:
-        assert 0 <= s.rx_ns - s.stamp_ns < 50_000_000
+    # Stamped on the gateway clock: never after the arrival, and shortly before it. The
+    # bound is on the median: one sample held up by the machine (a 325 ms stall seen once
+    # in a full run on a 2-core VM) is scheduling, not stamping.
+    lat = sorted(s.rx_ns - s.stamp_ns for s in col.samples["imu"][5:])
+    assert lat[0] >= 0 and lat[len(lat) // 2] < 10_000_000
     for s in col.samples["landing_target"]:
         assert 25_000_000 <= s.rx_ns - s.stamp_ns < 200_000_000
     col.wait(lambda: col.link and col.link[-1].clock_source == 2)  # TIMESYNC
