@@ -696,6 +696,7 @@ class CellLoop:
             self._platform_fast.warm_up()
             self._platform_lengths(Xp)
             MissionEvent(0, 0, 0.0, Phase.IDLE, Phase.PREPARE, "warm-up").encode()
+            SimSeedRequest(0, 0, 0).encode()  # published at arm, on the cycle's thread
             self._warmed.add(key)
         log.info(
             "warm-up for '%s' (%s): %.2f s", prepared.scenario.name, kind, time.perf_counter() - t0
